@@ -1,0 +1,162 @@
+"""Reading a capture (a video or a folder of images) and choosing the frames worth keeping.
+
+Selection: the capture is split into as many equal windows as frames wanted; in each window the
+sharpest acceptable frame (variance of the Laplacian) is kept. Frames are rejected when they are
+blurred relative to the capture's own median sharpness, badly exposed, or nearly identical to the
+previously kept frame (the camera stood still).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterable, Iterator
+
+import cv2
+import numpy as np
+
+from capture2mesh.errors import InputError
+
+VIDEO_SUFFIXES = {".mp4", ".mov", ".m4v", ".avi", ".mkv", ".webm"}
+IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
+
+
+@dataclass
+class Candidate:
+    index: int
+    stem: str
+    image: np.ndarray  # BGR, already resized
+    sharpness: float
+    brightness: float
+    clipped: float  # fraction of pixels at 0 or 255
+    thumbnail: np.ndarray
+
+
+def _score(stem: str, index: int, image: np.ndarray, max_side: int) -> Candidate:
+    scale = max_side / max(image.shape[:2])
+    if scale < 1.0:
+        image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    sharpness = float(cv2.Laplacian(gray, cv2.CV_64F).var())
+    clipped = float(np.mean((gray <= 2) | (gray >= 253)))
+    thumbnail = cv2.resize(gray, (64, 48), interpolation=cv2.INTER_AREA).astype(np.float32)
+    return Candidate(index, stem, image, sharpness, float(gray.mean()), clipped, thumbnail)
+
+
+def count_video_frames(path: Path) -> int:
+    capture = cv2.VideoCapture(str(path))
+    try:
+        return int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) if capture.isOpened() else 0
+    finally:
+        capture.release()
+
+
+def iter_video(path: Path, max_side: int) -> Iterator[Candidate]:
+    """Decoded frames of a video, upright (OpenCV applies the rotation metadata phones write)."""
+    capture = cv2.VideoCapture(str(path))
+    if not capture.isOpened():
+        raise InputError(
+            f"Cannot read {path.name} as a video.",
+            "Pass an mp4/mov video (H.264 or HEVC) or a folder of images.",
+        )
+    capture.set(cv2.CAP_PROP_ORIENTATION_AUTO, 1)
+    index = 0
+    try:
+        while True:
+            ok, frame = capture.read()
+            if not ok:
+                break
+            yield _score(f"frame_{index:05d}", index, frame, max_side)
+            index += 1
+    finally:
+        capture.release()
+    if index == 0:
+        raise InputError(f"{path.name} contains no decodable video frames.",
+                         "Check that the file is a complete video (re-export or re-copy it).")
+
+
+def list_images(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+
+
+def iter_images(folder: Path, max_side: int) -> Iterator[Candidate]:
+    """Images of a folder in name order, EXIF orientation applied, original stems kept."""
+    first_shape = None
+    for index, path in enumerate(list_images(folder)):
+        image = cv2.imread(str(path), cv2.IMREAD_COLOR)  # applies EXIF orientation
+        if image is None:
+            raise InputError(f"Cannot read the image {path.name}.", "Remove or replace the file.")
+        if first_shape is not None and image.shape[:2] != first_shape:
+            raise InputError(
+                f"Images of mixed sizes: {path.name} is {image.shape[1]}×{image.shape[0]}, "
+                f"the first image is {first_shape[1]}×{first_shape[0]}.",
+                "Use images from one camera at one resolution (one shared camera is assumed).",
+            )
+        first_shape = image.shape[:2]
+        yield _score(path.stem, index, image, max_side)
+
+
+@dataclass
+class Selection:
+    kept: list[Candidate]
+    rejected: dict[str, int]
+    source_frames: int
+    sharpness: list[float]
+
+
+def select_frames(candidates: Iterable[Candidate], total: int, target: int, blur_ratio: float,
+                  duplicate_threshold: float, dark: float, bright: float,
+                  max_clipped: float, on_frame: Callable[[], None] | None = None) -> Selection:
+    """Pick at most `target` frames spread over a capture of about `total` frames.
+
+    Streams: only the best frame of each window is held in memory. A window's best frame that is
+    blurred relative to the whole capture's median sharpness means the whole window is blurred.
+    """
+    rejected = {"blurred": 0, "underexposed": 0, "overexposed": 0, "duplicate": 0, "not_chosen": 0}
+    windows = max(1, min(target, total))
+    best: dict[int, Candidate] = {}
+    sharpness: list[float] = []
+    count = 0
+    for c in candidates:
+        count += 1
+        sharpness.append(c.sharpness)
+        if on_frame:
+            on_frame()
+        if c.brightness < dark:
+            rejected["underexposed"] += 1
+            continue
+        if c.brightness > bright or c.clipped > max_clipped:
+            rejected["overexposed"] += 1
+            continue
+        window = min(windows - 1, c.index * windows // max(total, 1))
+        if window in best:
+            rejected["not_chosen"] += 1
+            if c.sharpness <= best[window].sharpness:
+                continue
+        best[window] = c
+    median_sharpness = float(np.median(sharpness)) if sharpness else 0.0
+    kept: list[Candidate] = []
+    for window in sorted(best):
+        c = best[window]
+        if c.sharpness < blur_ratio * median_sharpness or c.sharpness < 1e-3:
+            rejected["blurred"] += 1
+        elif kept and float(np.abs(c.thumbnail - kept[-1].thumbnail).mean()) < duplicate_threshold:
+            rejected["duplicate"] += 1
+        else:
+            kept.append(c)
+    return Selection(kept, rejected, count, sharpness)
+
+
+def contact_sheet(images: list[np.ndarray], columns: int = 10, cell_width: int = 160) -> np.ndarray:
+    """One image with a thumbnail of every kept frame, in order."""
+    cells = []
+    for image in images:
+        scale = cell_width / image.shape[1]
+        cells.append(cv2.resize(image, (cell_width, max(1, int(round(image.shape[0] * scale))))))
+    cell_height = max(c.shape[0] for c in cells)
+    rows = []
+    for start in range(0, len(cells), columns):
+        row = [np.pad(c, ((0, cell_height - c.shape[0]), (0, 0), (0, 0))) for c in cells[start:start + columns]]
+        row += [np.zeros((cell_height, cell_width, 3), np.uint8)] * (columns - len(row))
+        rows.append(np.hstack(row))
+    return np.vstack(rows)

@@ -1,0 +1,306 @@
+"""The command line: `capture2mesh run|stage|status|pipelines|example`.
+
+Exit codes: 0 ok, 1 a stage failed, 2 bad usage or bad input, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import shutil
+import signal
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, List, Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from capture2mesh import __version__
+from capture2mesh.engine import params as params_mod
+from capture2mesh.engine.pipeline import load_preset, parse_overrides, presets
+from capture2mesh.engine.runner import (
+    RunOptions, RunRecord, StageOutcome, run_pipeline, stage_status,
+)
+from capture2mesh.errors import EXIT_INTERRUPTED, EXIT_STAGE_FAILED, InputError, UserFacingError
+
+app = typer.Typer(
+    name="capture2mesh",
+    help="Turn a phone video of an object into a VR-ready mesh (Hi-NeuS, no masks).\n\n"
+         "Exit codes: 0 ok, 1 a stage failed, 2 bad usage or input, 130 interrupted.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+@dataclass
+class Session:
+    console: Console
+    verbose: bool = False
+    quiet: bool = False
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"capture2mesh {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main_options(
+    ctx: typer.Context,
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="Show tracebacks and more detail."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="Only errors and the final result."),
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                 help="Print the version and exit."),
+) -> None:
+    ctx.obj = Session(console=Console(), verbose=verbose, quiet=quiet)
+
+
+def _guarded(command: Callable[..., None]) -> Callable[..., None]:
+    """Turn errors into one clear paragraph and an exit code (traceback only with --verbose)."""
+
+    @functools.wraps(command)
+    def wrapper(ctx: typer.Context, *args: Any, **kwargs: Any) -> None:
+        session: Session = ctx.obj
+        errors = Console(stderr=True)
+        previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+        try:
+            command(ctx, *args, **kwargs)
+        except UserFacingError as error:
+            errors.print(f"[bold red]error[/bold red] {error.paragraph()}", highlight=False)
+            raise typer.Exit(error.exit_code)
+        except KeyboardInterrupt:
+            errors.print("[bold yellow]interrupted[/bold yellow] Finished stages are kept; "
+                         "run the same command again to resume.")
+            raise typer.Exit(EXIT_INTERRUPTED)
+        except (typer.Exit, typer.Abort):
+            raise
+        except Exception as error:  # an unexpected failure outside a stage
+            if session.verbose:
+                errors.print(traceback.format_exc(), highlight=False)
+            errors.print(f"[bold red]error[/bold red] {type(error).__name__}: {error} "
+                         "(run with --verbose for the traceback)", highlight=False)
+            raise typer.Exit(EXIT_STAGE_FAILED)
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+
+    return wrapper
+
+
+def _raise_interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def _default_preset() -> str:
+    import importlib.util
+
+    if importlib.util.find_spec("torch") is not None:
+        import torch
+
+        if torch.cuda.is_available():
+            return "full"
+    return "preview"
+
+
+def _print_outcome(session: Session) -> Callable[[StageOutcome], None]:
+    def show(outcome: StageOutcome) -> None:
+        if session.quiet:
+            return
+        figures = outcome.manifest.get("figures", {})
+        brief = ", ".join(f"{k}={v}" for k, v in figures.items() if isinstance(v, (int, float, str)))
+        mark = "[dim]cached[/dim]" if outcome.state == "cached" else "[green]done[/green]"
+        duration = outcome.manifest.get("duration_s", 0)
+        session.console.print(f"{mark} [bold]{outcome.name}[/bold] ({duration:.1f} s) {brief}",
+                              highlight=False)
+    return show
+
+
+def _check_out(pipeline_products: dict, out: Optional[Path], preset: str, last_stage: str) -> None:
+    if out is not None and out.suffix.lower() not in pipeline_products:
+        offered = ", ".join(sorted(pipeline_products)) or "none yet"
+        raise InputError(
+            f"Preset '{preset}' cannot write '{out.suffix or out.name}' files (it ends at stage "
+            f"'{last_stage}'; products: {offered}).",
+            "Leave out --out to run the stages; the artifacts are in the work directory.",
+        )
+
+
+@app.command()
+@_guarded
+def run(
+    ctx: typer.Context,
+    input: Path = typer.Argument(..., help="A video (mp4/mov) or a folder of images."),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Where to write the result; the suffix picks the format."),
+    work: Optional[Path] = typer.Option(None, "--work", "-w", help="Work directory with the stage cache [default: ./capture2mesh-work/<input name>]."),
+    preset: Optional[str] = typer.Option(None, "--preset", "-p", help="Pipeline preset [default: full with a GPU, else preview]."),
+    set_: List[str] = typer.Option([], "--set", help="Override a parameter: STAGE.PARAM=VALUE (repeatable)."),
+    until: Optional[str] = typer.Option(None, "--until", help="Stop after this stage."),
+    from_stage: Optional[str] = typer.Option(None, "--from", help="Recompute this stage and every stage after it."),
+    force: List[str] = typer.Option([], "--force", help="Recompute this stage (repeatable); later stages re-run only if its outputs changed."),
+    threads: int = typer.Option(0, "--threads", help="Threads per stage (0 = all cores); never changes results."),
+) -> None:
+    """Run the whole pipeline on a capture, reusing every stage whose inputs did not change."""
+    session: Session = ctx.obj
+    if not input.exists():
+        raise InputError(f"The input {input} does not exist.", "Check the path and try again.")
+    preset_name = preset or _default_preset()
+    pipeline = load_preset(preset_name)
+    overrides = parse_overrides(set_)
+    configured = pipeline.configure(overrides)
+    _check_out(pipeline.products, out, preset_name, configured[-1].name)
+    workdir = work or Path("capture2mesh-work") / input.stem
+    record = RunRecord(source=str(input.resolve()), preset=preset_name, overrides=overrides)
+    options = RunOptions(until=until, from_stage=from_stage, force=tuple(force), threads=threads,
+                         show_progress=not session.quiet)
+    run_pipeline(configured, workdir, record, options, session.console, on_stage=_print_outcome(session))
+    if out is not None and until is None:
+        stage, artifact = pipeline.products[out.suffix.lower()]
+        produced = workdir / stage / record.keys[stage][:12] / artifact
+        out.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(produced, out)
+        session.console.print(f"[bold green]wrote[/bold green] {out}")
+    session.console.print(f"work directory: {workdir}  (see `capture2mesh status --work {workdir}`)")
+
+
+@app.command()
+@_guarded
+def stage(
+    ctx: typer.Context,
+    name: str = typer.Argument(..., help="The stage to re-run."),
+    work: Path = typer.Option(..., "--work", "-w", help="Work directory of an earlier `run`."),
+    set_: List[str] = typer.Option([], "--set", help="Override a parameter: STAGE.PARAM=VALUE (repeatable)."),
+    threads: int = typer.Option(0, "--threads", help="Threads (0 = all cores)."),
+) -> None:
+    """Re-run exactly one stage on an existing work directory (its upstream must be cached)."""
+    session: Session = ctx.obj
+    record = RunRecord.load(work)
+    merged = {k: dict(v) for k, v in record.overrides.items()}
+    for stage_name, values in parse_overrides(set_).items():
+        merged.setdefault(stage_name, {}).update(values)
+    configured = load_preset(record.preset).configure(merged)
+    record.overrides = merged
+    options = RunOptions(threads=threads, show_progress=not session.quiet)
+    run_pipeline(configured, work, record, options, session.console, on_stage=_print_outcome(session), only=name)
+
+
+@app.command()
+@_guarded
+def status(
+    ctx: typer.Context,
+    work: Path = typer.Option(..., "--work", "-w", help="Work directory of an earlier `run`."),
+    as_json: bool = typer.Option(False, "--json", help="Print machine-readable JSON."),
+) -> None:
+    """Show each stage's state, cache key, duration and key figures."""
+    session: Session = ctx.obj
+    record = RunRecord.load(work)
+    configured = load_preset(record.preset).configure(record.overrides)
+    rows = stage_status(work, configured, record)
+    if as_json:
+        typer.echo(json.dumps({"workdir": str(work), "preset": record.preset, "source": record.source,
+                               "stages": rows}, indent=2, default=str))
+        return
+    table = Table(title=f"{work} (preset {record.preset})")
+    for column in ("stage", "state", "key", "duration", "peak MB", "figures"):
+        table.add_column(column)
+    for row in rows:
+        figures = ", ".join(f"{k}={v}" for k, v in row["figures"].items() if isinstance(v, (int, float, str)))
+        duration = f"{row['duration_s']:.1f} s" if row["duration_s"] is not None else ""
+        table.add_row(row["stage"], row["state"], (row["key"] or "")[:12], duration,
+                      str(row.get("peak_rss_mb") or ""), figures)
+    session.console.print(table)
+
+
+@app.command("pipelines")
+@_guarded
+def list_pipelines(
+    ctx: typer.Context,
+    as_json: bool = typer.Option(False, "--json", help="Print machine-readable JSON."),
+) -> None:
+    """List the presets with their stages and parameters."""
+    session: Session = ctx.obj
+    data = {}
+    for name, pipeline in sorted(presets().items()):
+        data[name] = {"description": pipeline.description, "products": sorted(pipeline.products),
+                      "stages": [{"stage": step.stage.name, "version": step.stage.version,
+                                  "summary": step.stage.summary, "isolated": step.stage.isolated,
+                                  "params": [dict(row, value=step.params.get(row["name"], row["default"]))
+                                             for row in params_mod.describe(step.stage.Params)]}
+                                 for step in pipeline.steps]}
+    if as_json:
+        typer.echo(json.dumps(data, indent=2, default=str))
+        return
+    for name, info in data.items():
+        table = Table(title=f"preset {name}: {info['description']}", show_lines=False)
+        for column in ("stage.param", "value", "type", "cache", "help"):
+            table.add_column(column)
+        for stage_info in info["stages"]:
+            for row in stage_info["params"]:
+                table.add_row(f"{stage_info['stage']}.{row['name']}", str(row["value"]), row["type"],
+                              "yes" if row["invalidates_cache"] else "no", row["help"])
+        session.console.print(table)
+
+
+@app.command()
+@_guarded
+def example(
+    ctx: typer.Context,
+    out_dir: Path = typer.Argument(..., help="Folder to write the example capture into."),
+    frames: int = typer.Option(60, help="Number of video frames."),
+    width: int = typer.Option(320, help="Frame width in pixels."),
+    height: int = typer.Option(240, help="Frame height in pixels."),
+    seed: int = typer.Option(0, help="Random seed (same seed, same capture)."),
+    mesh: Optional[Path] = typer.Option(None, help="A textured mesh (OBJ/PLY/GLB, y-up) to render instead of the procedural object."),
+    supersample: int = typer.Option(2, help="Antialiasing: rays per pixel along each axis."),
+) -> None:
+    """Render the bundled example capture: an orbit video of a textured object, with ground truth."""
+    from capture2mesh.synthetic.render import ExampleSpec, render_example
+
+    session: Session = ctx.obj
+    if frames < 2 or width < 16 or height < 16 or width % 2 or height % 2 or supersample < 1:
+        raise InputError("Bad example size.", "Use --frames ≥ 2 and even --width/--height ≥ 16.")
+    if mesh is not None and not mesh.exists():
+        raise InputError(f"The mesh {mesh} does not exist.", "Check the path.")
+    spec = ExampleSpec(frames=frames, width=width, height=height, seed=seed,
+                       mesh=str(mesh) if mesh else None, supersample=supersample)
+    temporary = out_dir.with_name(f".{out_dir.name}.partial")
+    shutil.rmtree(temporary, ignore_errors=True)
+    try:
+        with _frame_progress(session, frames) as tick:
+            render_example(temporary, spec, on_frame=tick)
+    except BaseException:
+        shutil.rmtree(temporary, ignore_errors=True)
+        raise
+    if out_dir.exists():
+        shutil.rmtree(out_dir)
+    temporary.rename(out_dir)
+    session.console.print(f"[bold green]wrote[/bold green] {out_dir / 'video.mp4'} and its ground truth")
+
+
+class _frame_progress:
+    """A progress bar over rendered frames; yields a callable that advances it."""
+
+    def __init__(self, session: Session, total: int):
+        from rich.progress import Progress
+
+        self.progress = Progress(console=session.console, transient=True, disable=session.quiet)
+        self.total = total
+
+    def __enter__(self) -> Callable[[int], None]:
+        self.progress.start()
+        task = self.progress.add_task("rendering example", total=self.total)
+        return lambda _index: self.progress.advance(task)
+
+    def __exit__(self, *exc: object) -> None:
+        self.progress.stop()
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,144 @@
+"""Typed stage parameters: dataclass fields, with a flag for those that do not change results.
+
+A stage's parameter class is a frozen dataclass. Fields made with :func:`setting` are part of the
+cache key; fields made with :func:`runtime` (threads, device, log level…) are not, so changing
+them never recomputes anything.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import types
+import typing
+from typing import Any
+
+from capture2mesh.errors import InputError
+
+_CACHE_KEY = "cache_key"
+_HELP = "help"
+
+
+def setting(default: Any, help: str) -> Any:
+    """A parameter that changes the stage's result: part of the cache key."""
+    return dataclasses.field(default=default, metadata={_CACHE_KEY: True, _HELP: help})
+
+
+def runtime(default: Any, help: str) -> Any:
+    """A parameter that only changes how the stage runs (speed, logging), never its result."""
+    return dataclasses.field(default=default, metadata={_CACHE_KEY: False, _HELP: help})
+
+
+def describe(params_type: type) -> list[dict[str, Any]]:
+    """One row per parameter: name, type, default, whether it invalidates the cache, help."""
+    hints = typing.get_type_hints(params_type)
+    rows = []
+    for field in dataclasses.fields(params_type):
+        rows.append(
+            {
+                "name": field.name,
+                "type": _type_name(hints[field.name]),
+                "default": field.default,
+                "invalidates_cache": field.metadata.get(_CACHE_KEY, True),
+                "help": field.metadata.get(_HELP, ""),
+            }
+        )
+    return rows
+
+
+def cache_relevant(params: Any) -> dict[str, Any]:
+    """The parameter values that enter the cache key, as JSON-ready data."""
+    return {
+        field.name: to_jsonable(getattr(params, field.name))
+        for field in dataclasses.fields(params)
+        if field.metadata.get(_CACHE_KEY, True)
+    }
+
+
+def as_dict(params: Any) -> dict[str, Any]:
+    return {f.name: to_jsonable(getattr(params, f.name)) for f in dataclasses.fields(params)}
+
+
+def to_jsonable(value: Any) -> Any:
+    if isinstance(value, enum.Enum):
+        return value.value
+    if isinstance(value, (tuple, list)):
+        return [to_jsonable(v) for v in value]
+    return value
+
+
+def build(params_type: type, values: dict[str, Any], where: str) -> Any:
+    """Make a params instance from already-typed values (a preset) or strings (the CLI)."""
+    hints = typing.get_type_hints(params_type)
+    known = {f.name for f in dataclasses.fields(params_type)}
+    converted = {}
+    for name, value in values.items():
+        if name not in known:
+            raise InputError(
+                f"Unknown parameter '{where}.{name}'.",
+                f"Valid parameters of '{where}': {', '.join(sorted(known))}.",
+            )
+        converted[name] = parse_value(hints[name], value, f"{where}.{name}")
+    return params_type(**converted)
+
+
+def parse_value(annotation: Any, value: Any, where: str) -> Any:
+    """Convert `value` (often a CLI string) to the annotated type, or explain why it cannot be."""
+    origin = typing.get_origin(annotation)
+    args = typing.get_args(annotation)
+    if origin in (typing.Union, types.UnionType):
+        if value is None or (isinstance(value, str) and value.lower() in ("none", "null")):
+            if type(None) in args:
+                return None
+        errors = []
+        for arg in (a for a in args if a is not type(None)):
+            try:
+                return parse_value(arg, value, where)
+            except InputError as err:
+                errors.append(err.cause)
+        raise InputError(f"Bad value {value!r} for '{where}'.", " ".join(errors))
+    if origin is typing.Literal:
+        for choice in args:
+            if value == choice or str(value) == str(choice):
+                return choice
+        raise InputError(
+            f"Bad value {value!r} for '{where}'.",
+            f"Choose one of: {', '.join(map(str, args))}.",
+        )
+    if origin in (tuple, list):
+        items = value.split(",") if isinstance(value, str) else list(value)
+        item_type = args[0] if args else str
+        parsed = [parse_value(item_type, item.strip() if isinstance(item, str) else item, where)
+                  for item in items if not (isinstance(item, str) and item.strip() == "")]
+        return tuple(parsed) if origin is tuple else parsed
+    if isinstance(annotation, type) and issubclass(annotation, enum.Enum):
+        try:
+            return annotation(value)
+        except ValueError:
+            choices = ", ".join(str(m.value) for m in annotation)
+            raise InputError(f"Bad value {value!r} for '{where}'.", f"Choose one of: {choices}.")
+    if annotation is bool:
+        if isinstance(value, bool):
+            return value
+        text = str(value).strip().lower()
+        if text in ("1", "true", "yes", "on"):
+            return True
+        if text in ("0", "false", "no", "off"):
+            return False
+        raise InputError(f"Bad value {value!r} for '{where}'.", "Use true or false.")
+    if annotation in (int, float, str):
+        if annotation is int and isinstance(value, float) and not value.is_integer():
+            raise InputError(f"Bad value {value!r} for '{where}'.", "It must be a whole number.")
+        try:
+            return annotation(value)
+        except (TypeError, ValueError):
+            raise InputError(
+                f"Bad value {value!r} for '{where}'.", f"It must be a {annotation.__name__}."
+            )
+    return value
+
+
+def _type_name(annotation: Any) -> str:
+    if typing.get_origin(annotation) is typing.Literal:
+        return "|".join(map(str, typing.get_args(annotation)))
+    return getattr(annotation, "__name__", str(annotation).replace("typing.", ""))

@@ -1,0 +1,33 @@
+"""What a stage declares: name, version, typed parameters, inputs, promised outputs, isolation."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any, ClassVar
+
+from capture2mesh.engine.context import StageContext
+
+SOURCE = "source"
+"""The input name of the user's capture (a video, or a folder of images)."""
+
+
+class Stage(ABC):
+    """One step of a pipeline. Subclasses live in `stages/`, one per file.
+
+    - `inputs` names upstream stages (or SOURCE); their outputs are read through the context.
+    - `outputs` lists the relative paths the stage promises; a trailing '/' marks a folder.
+    - `isolated` stages run in a child process (pycolmap crashes beside torch; xatlas can
+      segfault): a crash there fails the stage, not the whole run.
+    """
+
+    name: ClassVar[str]
+    version: ClassVar[str]
+    summary: ClassVar[str]
+    Params: ClassVar[type]
+    inputs: ClassVar[tuple[str, ...]] = ()
+    outputs: ClassVar[tuple[str, ...]] = ()
+    isolated: ClassVar[bool] = False
+
+    @abstractmethod
+    def run(self, ctx: StageContext, params: Any) -> dict[str, Any]:
+        """Write the promised outputs under `ctx.out` and return figures for the manifest."""

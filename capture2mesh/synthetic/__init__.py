@@ -1,0 +1,1 @@
+"""The bundled example capture: a procedurally textured object rendered as a phone-like orbit."""

@@ -1,0 +1,10 @@
+"""preview: sized for a 2-core CPU (the default without a GPU)."""
+
+from capture2mesh.engine import Pipeline, Step
+from capture2mesh.stages.frames import FramesStage
+
+PIPELINE = Pipeline(
+    name="preview",
+    description="CPU-sized: ~60 frames at up to 640 px.",
+    steps=(Step(FramesStage, {"target_frames": 60, "max_side": 640}),),
+)

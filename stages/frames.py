@@ -1,0 +1,95 @@
+"""frames: sample the sharpest, well-exposed, distinct frames from a video or an image folder."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from capture2mesh.capture import frames as capture
+from capture2mesh.engine import SOURCE, Stage, StageContext, runtime, setting
+from capture2mesh.errors import InputError
+
+
+@dataclass(frozen=True)
+class FramesParams:
+    target_frames: int = setting(60, "How many frames to keep, spread over the whole capture.")
+    max_side: int = setting(640, "Longest image side after resizing, in pixels.")
+    min_frames: int = setting(20, "Fewer usable frames than this is an error (too few views to reconstruct).")
+    blur_ratio: float = setting(0.35, "Reject a frame whose sharpness is below this fraction of the capture's median.")
+    duplicate_threshold: float = setting(1.0, "Mean grey-level difference (0–255) below which a frame repeats the previous one.")
+    dark: float = setting(20.0, "Mean grey level below which a frame is underexposed.")
+    bright: float = setting(235.0, "Mean grey level above which a frame is overexposed.")
+    max_clipped: float = setting(0.5, "Largest fraction of pure black/white pixels in a usable frame.")
+    threads: int = runtime(0, "OpenCV threads (0 = all cores).")
+
+
+class FramesStage(Stage):
+    name = "frames"
+    version = "1"
+    summary = "Sample sharp, distinct frames from the video or image folder."
+    Params = FramesParams
+    inputs = (SOURCE,)
+    outputs = ("images/", "frames.json", "contact_sheet.jpg")
+
+    def run(self, ctx: StageContext, params: FramesParams) -> dict[str, Any]:
+        source = ctx.source
+        assert source is not None
+        if params.threads:
+            cv2.setNumThreads(params.threads)
+        if source.is_dir():
+            paths = capture.list_images(source)
+            if not paths:
+                raise InputError(f"The folder {source} holds no images.",
+                                 f"Put JPEG/PNG images in it ({', '.join(sorted(capture.IMAGE_SUFFIXES))}).")
+            total, stream, kind = len(paths), capture.iter_images(source, params.max_side), "images"
+        else:
+            if source.stat().st_size == 0:
+                raise InputError(f"{source.name} is empty (0 bytes).", "Copy the video again.")
+            total = capture.count_video_frames(source)
+            if total <= 0:
+                total = sum(1 for _ in capture.iter_video(source, 64))
+            stream, kind = capture.iter_video(source, params.max_side), "video"
+        with ctx.progress("scoring frames", total) as bar:
+            selection = capture.select_frames(
+                stream, total, params.target_frames, params.blur_ratio, params.duplicate_threshold,
+                params.dark, params.bright, params.max_clipped, on_frame=bar.advance,
+            )
+        kept = selection.kept
+        ctx.log.info("kept %d of %d frames; rejected %s", len(kept), selection.source_frames, selection.rejected)
+        if len(kept) < params.min_frames:
+            reasons = {k: v for k, v in selection.rejected.items() if v and k != "not_chosen"}
+            raise InputError(
+                f"Only {len(kept)} usable frames in {source.name} ({selection.source_frames} in the "
+                f"source; rejected: {reasons or 'none'}); at least {params.min_frames} are needed.",
+                "Record a longer, slower orbit around the object in good light (10–30 s), "
+                "or add more images.",
+            )
+        images = ctx.output("images/x").parent
+        for c in kept:
+            cv2.imwrite(str(images / f"{c.stem}.png"), c.image)
+        cv2.imwrite(str(ctx.output("contact_sheet.jpg")), capture.contact_sheet([c.image for c in kept]),
+                    [cv2.IMWRITE_JPEG_QUALITY, 85])
+        height, width = kept[0].image.shape[:2]
+        record = {
+            "source_kind": kind,
+            "frames": [{"file": f"images/{c.stem}.png", "source_index": c.index,
+                        "sharpness": round(c.sharpness, 2)} for c in kept],
+            "width": width,
+            "height": height,
+        }
+        ctx.output("frames.json").write_text(json.dumps(record, indent=2))
+        sharp = np.array(selection.sharpness)
+        return {
+            "source_kind": kind,
+            "source_frames": selection.source_frames,
+            "kept": len(kept),
+            "rejected": selection.rejected,
+            "size": [width, height],
+            "sharpness": {"min": float(sharp.min()), "median": float(np.median(sharp)),
+                          "max": float(sharp.max())},
+        }
