@@ -133,7 +133,7 @@ def parse_value(annotation: Any, value: Any, where: str) -> Any:
             return annotation(value)
         except (TypeError, ValueError):
             raise InputError(
-                f"Bad value {value!r} for '{where}'.", f"It must be a {annotation.__name__}."
+                f"Bad value {value!r} for '{where}'.", f"It must be of type {annotation.__name__}."
             )
     return value
 

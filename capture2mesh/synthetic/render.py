@@ -112,7 +112,7 @@ class Renderer:
             local_faces = faces[chosen] - self.first_face[index]
             albedo = part.colour(points[chosen], local_faces)
             if part.shaded:
-                normals = part.mesh.face_normals[local_faces]
+                normals = _smooth_normals(part.mesh, local_faces, points[chosen])
                 facing = np.sign(-(normals * directions[rays[chosen]]).sum(1, keepdims=True))
                 lambert = np.clip((normals * facing) @ self.light, 0.0, 1.0)[:, None]
                 albedo = albedo * (0.35 + 0.75 * lambert)
@@ -122,6 +122,13 @@ class Renderer:
         colour = colour.reshape(height, s, width, s, 3).mean(axis=(1, 3))
         coverage = is_object.reshape(height, s, width, s).mean(axis=(1, 3))
         return colour, coverage
+
+
+def _smooth_normals(mesh: trimesh.Trimesh, faces: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Vertex normals interpolated at the hit points (Phong normals: no faceting on coarse meshes)."""
+    bary = trimesh.triangles.points_to_barycentric(mesh.triangles[faces], points)
+    normals = np.einsum("nk,nkj->nj", bary, mesh.vertex_normals[mesh.faces[faces]])
+    return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
 
 
 def to_srgb8(linear: np.ndarray) -> np.ndarray:

@@ -137,8 +137,10 @@ def build_scene(rng: np.random.Generator, object_mesh: trimesh.Trimesh,
     ground_palette = [[0.45, 0.35, 0.25], [0.75, 0.70, 0.60], [0.20, 0.40, 0.20], [0.90, 0.90, 0.85]]
     backdrop_palette = [[0.30, 0.45, 0.60], [0.80, 0.75, 0.65], [0.55, 0.25, 0.35], [0.95, 0.95, 0.95]]
     colour = object_colour or NoiseTexture(rng, object_palette, scale=45.0)
-    ground = trimesh.creation.box(extents=[8.0, 8.0, 0.02])
-    ground.apply_translation([0, 0, -0.01])
+    half = 4.0  # a flat square of ground: two triangles facing up
+    ground = trimesh.Trimesh(
+        vertices=[[-half, -half, 0], [half, -half, 0], [half, half, 0], [-half, half, 0]],
+        faces=[[0, 1, 2], [0, 2, 3]], process=False)
     backdrop = trimesh.creation.icosphere(subdivisions=4, radius=7.0)
     backdrop.invert()
     return [

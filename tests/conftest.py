@@ -1,0 +1,24 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+
+
+@pytest.fixture(scope="session")
+def tiny_example(tmp_path_factory) -> Path:
+    """A small rendering of the bundled example capture (24 frames, 160×120)."""
+    from capture2mesh.synthetic.render import ExampleSpec, render_example
+
+    out = tmp_path_factory.mktemp("example")
+    render_example(out, ExampleSpec(frames=24, width=160, height=120, supersample=1))
+    return out
+
+
+def requires_shared(relative: str) -> Path:
+    path = SHARED / relative
+    if not path.exists():
+        pytest.skip(f"needs ../shared/{relative} (the shared data folder is absent)")
+    return path

@@ -1,0 +1,26 @@
+"""Helpers shared by tests: make videos and image folders from arrays."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from capture2mesh.synthetic.render import write_video
+
+
+def example_images(example: Path) -> list[np.ndarray]:
+    return [cv2.imread(str(p)) for p in sorted((example / "images").glob("*.png"))]
+
+
+def video_from(path: Path, images_bgr: list[np.ndarray], fps: int = 10) -> Path:
+    write_video(path, [image[:, :, ::-1] for image in images_bgr], fps)
+    return path
+
+
+def folder_from(folder: Path, images_bgr: list[np.ndarray], suffix: str = ".png") -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    for i, image in enumerate(images_bgr):
+        cv2.imwrite(str(folder / f"img_{i:03d}{suffix}"), image)
+    return folder

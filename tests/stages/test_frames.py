@@ -1,0 +1,87 @@
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from capture2mesh.cli import app
+from tests.helpers import example_images, folder_from, video_from
+
+runner = CliRunner()
+
+
+def run_frames(source, work, *sets):
+    args = ["run", str(source), "--work", str(work), "--until", "frames"]
+    for value in sets:
+        args += ["--set", value]
+    return runner.invoke(app, args)
+
+
+def frames_folder(work):
+    folders = [p for p in (work / "frames").iterdir() if not p.name.startswith(("failed-", "."))]
+    assert len(folders) == 1
+    return folders[0]
+
+
+def no_stage_done(work) -> bool:
+    return not any(
+        json.loads(m.read_text()).get("state") == "SUCCESS" for m in work.glob("*/*/manifest.json")
+    )
+
+
+def test_video_frames_are_spread_and_named_by_source_index(tiny_example, tmp_path):
+    result = run_frames(tiny_example / "video.mp4", tmp_path / "w",
+                        "frames.target_frames=8", "frames.min_frames=4")
+    assert result.exit_code == 0, result.output
+    folder = frames_folder(tmp_path / "w")
+    record = json.loads((folder / "frames.json").read_text())
+    indices = [f["source_index"] for f in record["frames"]]
+    assert len(indices) == 8
+    assert indices == sorted(indices) and indices[0] < 3 and indices[-1] > 20  # whole capture
+    assert all((folder / f"images/frame_{i:05d}.png").exists() for i in indices)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["figures"]["source_frames"] == 24 and manifest["figures"]["kept"] == 8
+    assert (folder / "contact_sheet.jpg").stat().st_size > 0
+
+
+def test_blurred_and_repeated_frames_are_rejected(tiny_example, tmp_path):
+    images = example_images(tiny_example)
+    capture = []
+    for i, image in enumerate(images[:12]):
+        capture.append(cv2.GaussianBlur(image, (0, 0), 3) if i % 4 == 1 else image)
+        if i % 4 == 2:
+            capture.append(image.copy())  # the camera stood still for a frame
+    source = folder_from(tmp_path / "imgs", capture)
+    result = run_frames(source, tmp_path / "w", "frames.target_frames=100", "frames.min_frames=4")
+    assert result.exit_code == 0, result.output
+    figures = json.loads((frames_folder(tmp_path / "w") / "manifest.json").read_text())["figures"]
+    assert figures["rejected"]["blurred"] == 3
+    assert figures["rejected"]["duplicate"] == 3
+    assert figures["kept"] == 15 - 6
+
+
+@pytest.mark.parametrize("case", ["empty", "text", "black", "two_images", "mixed_sizes"])
+def test_bad_input_is_a_clear_error_and_caches_nothing(tiny_example, tmp_path, case):
+    images = example_images(tiny_example)
+    expected = {"empty": "empty", "text": "Cannot read", "black": "underexposed",
+                "two_images": "Only 2 usable frames", "mixed_sizes": "mixed sizes"}[case]
+    if case == "empty":
+        source = tmp_path / "empty.mp4"
+        source.write_bytes(b"")
+    elif case == "text":
+        source = tmp_path / "notes.mp4"
+        source.write_text("this is not a video\n" * 50)
+    elif case == "black":
+        source = video_from(tmp_path / "black.mp4", [np.zeros_like(images[0])] * 30)
+    elif case == "two_images":
+        source = folder_from(tmp_path / "two", images[:2])
+    else:
+        source = folder_from(tmp_path / "mixed", [images[0], cv2.resize(images[1], (80, 60)), images[2]])
+    result = run_frames(source, tmp_path / "w")
+    assert result.exit_code == 2, result.output
+    assert expected in " ".join(result.output.split())
+    assert "Traceback" not in result.output
+    assert no_stage_done(tmp_path / "w")

@@ -1,0 +1,99 @@
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+from typer.testing import CliRunner
+
+from capture2mesh import __version__
+from capture2mesh.cli import app
+
+runner = CliRunner()
+SMALL = ["--set", "frames.target_frames=6", "--set", "frames.min_frames=3"]
+
+
+@pytest.mark.parametrize("command, words", [
+    ([], ["run", "stage", "status", "pipelines", "example", "Exit codes"]),
+    (["run"], ["--out", "--work", "--preset", "--set", "--until", "--from", "--force"]),
+    (["stage"], ["--work", "--set"]),
+    (["status"], ["--work", "--json"]),
+    (["example"], ["--frames", "--seed", "--mesh"]),
+])
+def test_help_texts(command, words):
+    result = runner.invoke(app, command + ["--help"])
+    assert result.exit_code == 0
+    for word in words:
+        assert word in result.output
+
+
+def test_version():
+    result = runner.invoke(app, ["--version"])
+    assert result.exit_code == 0 and __version__ in result.output
+
+
+def test_console_script_is_installed():
+    completed = subprocess.run([sys.executable, "-m", "capture2mesh.cli", "--version"],
+                               capture_output=True, text=True)
+    assert completed.returncode == 0 and __version__ in completed.stdout
+
+
+@pytest.mark.parametrize("args, message", [
+    (["run", "missing.mp4"], "does not exist"),
+    (["run", "{video}", "--preset", "nope"], "Unknown preset 'nope'"),
+    (["run", "{video}", "--set", "frames.bogus=1"], "Unknown parameter 'frames.bogus'"),
+    (["run", "{video}", "--set", "frames.target_frames=many"], "must be of type int"),
+    (["run", "{video}", "--set", "nonsense"], "STAGE.PARAM=VALUE"),
+    (["run", "{video}", "--out", "x.glb"], "cannot write '.glb'"),
+    (["status", "--work", "{tmp}/nowhere"], "not a capture2mesh work directory"),
+    (["stage", "frames", "--work", "{tmp}/nowhere"], "not a capture2mesh work directory"),
+])
+def test_bad_usage_exits_2_with_a_clear_message(tiny_example, tmp_path, args, message):
+    args = [a.format(video=tiny_example / "video.mp4", tmp=tmp_path) for a in args]
+    result = runner.invoke(app, args + ["--work", str(tmp_path / "w")] if args[0] == "run" else args)
+    assert result.exit_code == 2, result.output
+    assert message in " ".join(result.output.split())
+    assert "Traceback" not in result.output
+
+
+def test_run_status_json_and_stage_rerun(tiny_example, tmp_path):
+    work = tmp_path / "w"
+    result = runner.invoke(app, ["run", str(tiny_example / "video.mp4"), "--work", str(work), *SMALL])
+    assert result.exit_code == 0, result.output
+    status = runner.invoke(app, ["status", "--work", str(work), "--json"])
+    data = json.loads(status.output)
+    assert set(data) == {"workdir", "preset", "source", "stages"}
+    row = data["stages"][0]
+    assert {"stage", "version", "key", "state", "duration_s", "folder", "figures"} <= set(row)
+    assert row["stage"] == "frames" and row["state"] == "SUCCESS" and len(row["key"]) == 64
+    assert row["figures"]["kept"] == 6
+    first_key = row["key"]
+
+    rerun = runner.invoke(app, ["stage", "frames", "--work", str(work), "--set", "frames.target_frames=5"])
+    assert rerun.exit_code == 0, rerun.output
+    after = json.loads(runner.invoke(app, ["status", "--work", str(work), "--json"]).output)
+    assert after["stages"][0]["key"] != first_key and after["stages"][0]["figures"]["kept"] == 5
+
+
+def test_pipelines_lists_presets_with_parameters():
+    result = runner.invoke(app, ["pipelines", "--json"])
+    assert result.exit_code == 0
+    data = json.loads(result.output)
+    assert {"preview", "full"} <= set(data)
+    params = {p["name"]: p for p in data["preview"]["stages"][0]["params"]}
+    assert params["target_frames"]["value"] == 60 and params["threads"]["invalidates_cache"] is False
+
+
+def test_stage_failure_exits_1_and_names_the_log(tmp_path, monkeypatch):
+    from capture2mesh.errors import StageFailed
+    import capture2mesh.cli as cli
+
+    def failing(*args, **kwargs):
+        raise StageFailed("Stage 'frames' failed: boom.", "Details are in /x/log.txt.")
+
+    monkeypatch.setattr(cli, "run_pipeline", failing)
+    source = tmp_path / "v.mp4"
+    source.write_bytes(b"x")
+    result = runner.invoke(app, ["run", str(source), "--work", str(tmp_path / "w")])
+    assert result.exit_code == 1 and "log.txt" in result.output
