@@ -110,13 +110,17 @@ def _print_outcome(session: Session) -> Callable[[StageOutcome], None]:
     def show(outcome: StageOutcome) -> None:
         if session.quiet:
             return
-        figures = outcome.manifest.get("figures", {})
-        brief = ", ".join(f"{k}={v}" for k, v in figures.items() if isinstance(v, (int, float, str)))
+        brief = brief_figures(outcome.manifest.get("figures", {}), outcome.key_figures)
         mark = "[dim]cached[/dim]" if outcome.state == "cached" else "[green]done[/green]"
         duration = outcome.manifest.get("duration_s", 0)
         session.console.print(f"{mark} [bold]{outcome.name}[/bold] ({duration:.1f} s) {brief}",
                               highlight=False)
     return show
+
+
+def brief_figures(figures: dict[str, Any], names: tuple[str, ...]) -> str:
+    chosen = names or tuple(k for k, v in figures.items() if isinstance(v, (int, float, str)))
+    return ", ".join(f"{k}={figures[k]}" for k in chosen if k in figures)
 
 
 def _check_out(pipeline_products: dict, out: Optional[Path], preset: str, last_stage: str) -> None:
@@ -199,6 +203,7 @@ def status(
     record = RunRecord.load(work)
     configured = load_preset(record.preset).configure(record.overrides)
     rows = stage_status(work, configured, record)
+    stage_types = {item.name: item.stage for item in configured}
     if as_json:
         typer.echo(json.dumps({"workdir": str(work), "preset": record.preset, "source": record.source,
                                "stages": rows}, indent=2, default=str))
@@ -207,7 +212,7 @@ def status(
     for column in ("stage", "state", "key", "duration", "peak MB", "figures"):
         table.add_column(column)
     for row in rows:
-        figures = ", ".join(f"{k}={v}" for k, v in row["figures"].items() if isinstance(v, (int, float, str)))
+        figures = brief_figures(row["figures"], stage_types[row["stage"]].key_figures)
         duration = f"{row['duration_s']:.1f} s" if row["duration_s"] is not None else ""
         table.add_row(row["stage"], row["state"], (row["key"] or "")[:12], duration,
                       str(row.get("peak_rss_mb") or ""), figures)

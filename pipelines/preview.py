@@ -2,9 +2,15 @@
 
 from capture2mesh.engine import Pipeline, Step
 from capture2mesh.stages.frames import FramesStage
+from capture2mesh.stages.normalize import NormalizeStage
+from capture2mesh.stages.poses import PosesStage
 
 PIPELINE = Pipeline(
     name="preview",
     description="CPU-sized: ~60 frames at up to 640 px.",
-    steps=(Step(FramesStage, {"target_frames": 60, "max_side": 640}),),
+    steps=(
+        Step(FramesStage, {"target_frames": 60, "max_side": 640}),
+        Step(PosesStage),
+        Step(NormalizeStage),
+    ),
 )

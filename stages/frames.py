@@ -35,6 +35,7 @@ class FramesStage(Stage):
     Params = FramesParams
     inputs = (SOURCE,)
     outputs = ("images/", "frames.json", "contact_sheet.jpg")
+    key_figures = ("source_frames", "kept")
 
     def run(self, ctx: StageContext, params: FramesParams) -> dict[str, Any]:
         source = ctx.source

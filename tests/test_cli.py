@@ -11,7 +11,7 @@ from capture2mesh import __version__
 from capture2mesh.cli import app
 
 runner = CliRunner()
-SMALL = ["--set", "frames.target_frames=6", "--set", "frames.min_frames=3"]
+SMALL = ["--set", "frames.target_frames=6", "--set", "frames.min_frames=3", "--until", "frames"]
 
 
 @pytest.mark.parametrize("command, words", [
@@ -64,12 +64,16 @@ def test_run_status_json_and_stage_rerun(tiny_example, tmp_path):
     status = runner.invoke(app, ["status", "--work", str(work), "--json"])
     data = json.loads(status.output)
     assert set(data) == {"workdir", "preset", "source", "stages"}
+    assert [row["stage"] for row in data["stages"]] == ["frames", "poses", "normalize"]
+    assert [row["state"] for row in data["stages"]][1:] == ["NOT_RUN", "NOT_RUN"]
     row = data["stages"][0]
     assert {"stage", "version", "key", "state", "duration_s", "folder", "figures"} <= set(row)
     assert row["stage"] == "frames" and row["state"] == "SUCCESS" and len(row["key"]) == 64
     assert row["figures"]["kept"] == 6
     first_key = row["key"]
 
+    missing = runner.invoke(app, ["stage", "normalize", "--work", str(work)])
+    assert missing.exit_code == 2 and "needs the artifacts of 'poses'" in " ".join(missing.output.split())
     rerun = runner.invoke(app, ["stage", "frames", "--work", str(work), "--set", "frames.target_frames=5"])
     assert rerun.exit_code == 0, rerun.output
     after = json.loads(runner.invoke(app, ["status", "--work", str(work), "--json"]).output)

@@ -42,6 +42,7 @@ class StageOutcome:
     key: str
     folder: Path
     manifest: dict[str, Any]
+    key_figures: tuple[str, ...] = ()
 
 
 @dataclass
@@ -142,7 +143,7 @@ def run_pipeline(
             record.keys[item.name] = key
             record.save(workdir)
             if manifest is not None:
-                outcome = StageOutcome(item.name, "cached", key, folder, manifest)
+                outcome = StageOutcome(item.name, "cached", key, folder, manifest, item.stage.key_figures)
             else:
                 job = StageJob(
                     stage=item.stage, params=item.params, key=key, final_dir=folder,
@@ -151,7 +152,7 @@ def run_pipeline(
                     record=key_record, threads=options.threads, show_progress=options.show_progress,
                 )
                 manifest = run_stage(job, console)
-                outcome = StageOutcome(item.name, "ran", key, folder, manifest)
+                outcome = StageOutcome(item.name, "ran", key, folder, manifest, item.stage.key_figures)
             upstream[item.name] = {"key": key, "outputs": manifest["outputs"], "folder": folder}
             outcomes.append(outcome)
             if on_stage:

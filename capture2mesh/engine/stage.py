@@ -27,6 +27,8 @@ class Stage(ABC):
     inputs: ClassVar[tuple[str, ...]] = ()
     outputs: ClassVar[tuple[str, ...]] = ()
     isolated: ClassVar[bool] = False
+    key_figures: ClassVar[tuple[str, ...]] = ()
+    """The figures shown in one-line summaries and the status table (all scalars when empty)."""
 
     @abstractmethod
     def run(self, ctx: StageContext, params: Any) -> dict[str, Any]:

@@ -1,0 +1,122 @@
+"""Object-centric normalization without masks: where the object is, which way is up, how big.
+
+1. Centre: the point closest to all cameras' optical axes (the object the photographer orbits).
+2. Up: the normal of the plane the camera centres lie on (an orbit), signed to agree with the
+   cameras' own up direction (phones are held upright); for a degenerate orbit, that direction.
+3. Ground: a RANSAC plane through the sparse points, nearly perpendicular to up, below the centre.
+4. Object: sparse points above the ground inside the look-at region; centre and radius from their
+   robust percentiles, so the unit sphere holds the object with a margin, not the whole room.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Normalization:
+    centre: np.ndarray
+    up: np.ndarray
+    radius: float
+    rotation: np.ndarray
+    """World → aligned world (up becomes +z)."""
+    ground_height: float | None
+    """Height of the ground plane in normalized coordinates (z), if one was found."""
+    object_points: int
+
+    def world_to_unit(self) -> np.ndarray:
+        """4×4: x_unit = R (x − centre) / radius."""
+        matrix = np.eye(4)
+        matrix[:3, :3] = self.rotation / self.radius
+        matrix[:3, 3] = -self.rotation @ self.centre / self.radius
+        return matrix
+
+
+def closest_point_to_axes(centres: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """Least-squares point nearest to the lines c_i + t d_i: Σ (I − d dᵀ)(x − c_i) = 0."""
+    directions = directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    projectors = np.eye(3)[None] - directions[:, :, None] * directions[:, None, :]
+    lhs = projectors.sum(axis=0)
+    rhs = np.einsum("nij,nj->i", projectors, centres)
+    return np.linalg.lstsq(lhs, rhs, rcond=None)[0]
+
+
+def orbit_up(centres: np.ndarray, camera_ups: np.ndarray) -> np.ndarray:
+    """Normal of the camera centres' plane, signed by the mean camera up; that mean if degenerate."""
+    mean_up = camera_ups.mean(axis=0)
+    mean_up /= np.linalg.norm(mean_up)
+    offsets = centres - centres.mean(axis=0)
+    _, singular, vt = np.linalg.svd(offsets, full_matrices=False)
+    if len(centres) < 4 or singular[1] < 0.2 * singular[0]:
+        return mean_up  # a straight pass, not an orbit: the plane is ill-defined
+    normal = vt[2]
+    return normal if normal @ mean_up > 0 else -normal
+
+
+def rotation_to_z(up: np.ndarray) -> np.ndarray:
+    """A rotation taking `up` to +z (Rodrigues; the identity when already aligned)."""
+    up = up / np.linalg.norm(up)
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(up, z)
+    sine, cosine = np.linalg.norm(axis), float(up @ z)
+    if sine < 1e-9:
+        return np.eye(3) if cosine > 0 else np.diag([1.0, -1.0, -1.0])
+    k = axis / sine
+    cross = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + sine * cross + (1 - cosine) * cross @ cross
+
+
+def ground_plane_height(heights: np.ndarray, horizontal: np.ndarray, tolerance: float,
+                        rng: np.random.Generator, max_tilt_deg: float = 20.0) -> float | None:
+    """Height of the dominant near-horizontal plane through the points below the centre (RANSAC)."""
+    below = heights < 0
+    points = np.column_stack([horizontal[below], heights[below]])
+    if len(points) < 30:
+        return None
+    best_inliers, best_height = 0, None
+    cos_tilt = np.cos(np.radians(max_tilt_deg))
+    for _ in range(300):
+        a, b, c = points[rng.choice(len(points), 3, replace=False)]
+        normal = np.cross(b - a, c - a)
+        norm = np.linalg.norm(normal)
+        if norm < 1e-12 or abs(normal[2]) / norm < cos_tilt:
+            continue
+        normal /= norm
+        inliers = np.abs((points - a) @ normal) < tolerance
+        if inliers.sum() > best_inliers:
+            best_inliers, best_height = int(inliers.sum()), float(np.median(points[inliers, 2]))
+    if best_height is None or best_inliers < max(30, 0.1 * len(points)):
+        return None
+    return best_height
+
+
+def normalize_scene(camera_centres: np.ndarray, viewing_directions: np.ndarray, camera_ups: np.ndarray,
+                    points: np.ndarray, margin: float = 1.15, look_at_fraction: float = 0.6,
+                    seed: int = 0) -> Normalization:
+    """Compute the world → unit-sphere similarity (see the module docstring)."""
+    rng = np.random.default_rng(seed)
+    look_at = closest_point_to_axes(camera_centres, viewing_directions)
+    up = orbit_up(camera_centres, camera_ups)
+    rotation = rotation_to_z(up)
+    distance = float(np.median(np.linalg.norm(camera_centres - look_at, axis=1)))
+    local = (points - look_at) @ rotation.T
+    region = np.linalg.norm(local, axis=1) < look_at_fraction * distance
+    local = local[region]
+    ground = ground_plane_height(local[:, 2], local[:, :2], tolerance=0.01 * distance, rng=rng)
+    above = local[:, 2] > ground + 0.02 * distance if ground is not None else np.ones(len(local), bool)
+    selected = local[above]
+    if len(selected) < 20:  # too few points: fall back to the look-at region around the axes
+        centre_local, half = np.zeros(3), 0.5 * look_at_fraction * distance
+    else:
+        lo, hi = np.percentile(selected, 2, axis=0), np.percentile(selected, 98, axis=0)
+        if ground is not None:
+            lo[2] = ground  # the object stands on the ground: include its foot
+        centre_local = (lo + hi) / 2
+        half = float(np.percentile(np.linalg.norm(selected - centre_local, axis=1), 98))
+        half = max(half, float(np.linalg.norm(hi - lo)) / 2)
+    radius = margin * half
+    centre = look_at + rotation.T @ centre_local
+    ground_unit = (ground - centre_local[2]) / radius if ground is not None else None
+    return Normalization(centre, up, radius, rotation, ground_unit, int(above.sum()))

@@ -1,0 +1,131 @@
+"""Structure from motion with pycolmap 4.2.1: SIFT, matching suited to the capture, incremental
+mapping, the largest model, undistortion to a pinhole camera.
+
+Must not run in a process that imported torch (colmap issue 3477): the poses stage is isolated.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pycolmap
+
+
+@dataclass
+class SfmOptions:
+    camera_model: str = "SIMPLE_RADIAL"
+    ordered: bool = True
+    """Frames in capture order (a video): sequential matching plus loop-closure pairs."""
+    overlap: int = 10
+    loop_pairs: int = 8
+    """The first and last `loop_pairs` frames are matched with each other, closing a 360° orbit."""
+    exhaustive_below: int = 60
+    """Unordered sets with fewer images are matched exhaustively; larger ones sequentially."""
+    max_features: int = 8192
+    threads: int = -1
+    seed: int = 0
+
+
+@dataclass
+class SfmResult:
+    reconstruction: pycolmap.Reconstruction
+    models: int
+    registered: list[str]
+    unregistered: list[str]
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def _loop_closure_pairs(names: list[str], count: int) -> list[tuple[str, str]]:
+    count = min(count, len(names) // 4)
+    head, tail = names[:count], names[-count:]
+    return [(a, b) for a in head for b in tail if a != b]
+
+
+def reconstruct(images: Path, names: list[str], work: Path, options: SfmOptions,
+                on_registered: Callable[[int], None] | None = None) -> SfmResult:
+    """Run SfM on `names` (files in `images`) and return the largest model."""
+    work.mkdir(parents=True, exist_ok=True)
+    database = work / "database.db"
+    database.unlink(missing_ok=True)
+    timings: dict[str, float] = {}
+
+    start = time.perf_counter()
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = options.camera_model
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.num_threads = options.threads
+    extraction.sift.max_num_features = options.max_features
+    pycolmap.extract_features(database, images, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
+                              reader_options=reader, extraction_options=extraction,
+                              device=pycolmap.Device.cpu)
+    timings["extract_s"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = options.threads
+    if options.ordered or len(names) >= options.exhaustive_below:
+        pairing = pycolmap.SequentialPairingOptions()
+        pairing.overlap = options.overlap
+        pycolmap.match_sequential(database, matching_options=matching, pairing_options=pairing,
+                                  device=pycolmap.Device.cpu)
+        pairs = _loop_closure_pairs(names, options.loop_pairs)
+        if pairs:
+            pair_file = work / "loop_pairs.txt"
+            pair_file.write_text("".join(f"{a} {b}\n" for a, b in pairs))
+            imported = pycolmap.ImportedPairingOptions()
+            imported.match_list_path = str(pair_file)
+            pycolmap.match_image_pairs(database, matching_options=matching, pairing_options=imported,
+                                       device=pycolmap.Device.cpu)
+    else:
+        pycolmap.match_exhaustive(database, matching_options=matching, device=pycolmap.Device.cpu)
+    timings["match_s"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    pipeline = pycolmap.IncrementalPipelineOptions()
+    pipeline.num_threads = options.threads
+    pipeline.random_seed = options.seed
+    registered_count = [0]
+
+    def next_image() -> None:
+        registered_count[0] += 1
+        if on_registered:
+            on_registered(registered_count[0])
+
+    models = pycolmap.incremental_mapping(database, images, work / "sparse", options=pipeline,
+                                          next_image_callback=next_image)
+    timings["map_s"] = time.perf_counter() - start
+    if not models:
+        return SfmResult(pycolmap.Reconstruction(), 0, [], list(names), timings)
+    best = max(models.values(), key=lambda model: model.num_reg_images())
+    registered = sorted(image.name for image in best.images.values() if image.has_pose)
+    unregistered = sorted(set(names) - set(registered))
+    return SfmResult(best, len(models), registered, unregistered, timings)
+
+
+def undistort(reconstruction: pycolmap.Reconstruction, images: Path, out: Path, work: Path) -> pycolmap.Reconstruction:
+    """Undistort to a PINHOLE camera: writes out/images/ and returns the undistorted model."""
+    model_dir = work / "best"
+    model_dir.mkdir(parents=True, exist_ok=True)
+    reconstruction.write(model_dir)
+    staging = work / "undistorted"
+    pycolmap.undistort_images(staging, model_dir, images)
+    (staging / "images").rename(out / "images")
+    return pycolmap.Reconstruction(staging / "sparse")
+
+
+def camera_centres(reconstruction: pycolmap.Reconstruction) -> dict[str, np.ndarray]:
+    return {image.name: np.asarray(image.projection_center()) for image in reconstruction.images.values()
+            if image.has_pose}
+
+
+def figures(reconstruction: pycolmap.Reconstruction) -> dict[str, float]:
+    return {
+        "points": int(reconstruction.num_points3D()),
+        "mean_reprojection_error_px": float(reconstruction.compute_mean_reprojection_error()),
+        "mean_track_length": float(reconstruction.compute_mean_track_length()),
+        "mean_observations_per_image": float(reconstruction.compute_mean_observations_per_reg_image()),
+    }

@@ -1,0 +1,94 @@
+"""normalize: move the posed capture into the unit sphere around the object, z up (no masks)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from capture2mesh.capture.normalize import normalize_scene
+from capture2mesh.capture.plots import plot_cameras
+from capture2mesh.engine import Stage, StageContext, setting
+
+OPENCV_TO_OPENGL = np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+@dataclass(frozen=True)
+class NormalizeParams:
+    margin: float = setting(1.15, "Unit-sphere radius over the object's robust radius.")
+    look_at_fraction: float = setting(0.6, "Sparse points farther than this × camera distance from the look-at point are scenery.")
+    min_track_length: int = setting(3, "Sparse points seen in fewer images are ignored.")
+    known_length: float = setting(0.0, "Optional: the object's real height in metres, stored for the export (0 = unknown).")
+
+
+class NormalizeStage(Stage):
+    name = "normalize"
+    version = "1"
+    summary = "Centre, orient (z up) and scale the capture so the object fills the unit sphere."
+    Params = NormalizeParams
+    inputs = ("poses",)
+    outputs = ("normalization.json", "cameras_sphere.npz", "transforms.json", "images/",
+               "points_unit.npz", "cameras.png")
+    key_figures = ("cameras", "ground_found", "object_points")
+
+    def run(self, ctx: StageContext, params: NormalizeParams) -> dict[str, Any]:
+        poses = json.loads(ctx.input("poses", "poses.json").read_text())
+        sparse = np.load(ctx.input("poses", "points.npz"))
+        keep = sparse["track_length"] >= params.min_track_length
+        points, colours = sparse["xyz"][keep], sparse["rgb"][keep]
+        cam_from_world = np.array([frame["cam_from_world"] for frame in poses["frames"]])
+        rotations, translations = cam_from_world[:, :, :3], cam_from_world[:, :, 3]
+        centres = -np.einsum("nji,nj->ni", rotations, translations)  # c = −Rᵀ t
+        viewing = rotations[:, 2, :]  # camera +z (forward) in world coordinates
+        camera_up = -rotations[:, 1, :]  # camera −y (OpenCV y points down)
+        norm = normalize_scene(centres, viewing, camera_up, points, margin=params.margin,
+                               look_at_fraction=params.look_at_fraction)
+        world_to_unit = norm.world_to_unit()
+        K = np.asarray(poses["camera"]["K"])
+
+        # NeuS layout: world_mat = K [R|t] expressed in the aligned world (rotation only), and
+        # scale_mat maps the unit sphere into that aligned world (scale + translation).
+        align = np.eye(4)
+        align[:3, :3] = norm.rotation
+        scale_mat = np.eye(4)  # unit → aligned world: x_a = r x_u + R c
+        scale_mat[:3, :3] *= norm.radius
+        scale_mat[:3, 3] = norm.rotation @ norm.centre
+        arrays = {}
+        frames = []
+        for i, (frame, matrix) in enumerate(zip(poses["frames"], cam_from_world)):
+            world_mat = np.eye(4)
+            world_mat[:3, :4] = K @ matrix @ align.T  # align.T: aligned world → COLMAP world
+            arrays[f"world_mat_{i}"], arrays[f"scale_mat_{i}"] = world_mat, scale_mat
+            camera_to_unit = np.eye(4)  # a rigid pose in unit coordinates (rotation stays orthonormal)
+            camera_to_unit[:3, :3] = norm.rotation @ matrix[:, :3].T
+            camera_to_unit[:3, 3] = world_to_unit[:3, :3] @ centres[i] + world_to_unit[:3, 3]
+            frames.append({"file_path": frame["file"], "transform_matrix": (camera_to_unit @ OPENCV_TO_OPENGL).tolist()})
+        np.savez(ctx.output("cameras_sphere.npz"), **arrays)
+        camera = poses["camera"]
+        transforms = {"camera_model": "PINHOLE", "w": camera["width"], "h": camera["height"],
+                      "fl_x": K[0, 0], "fl_y": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "frames": frames}
+        ctx.output("transforms.json").write_text(json.dumps(transforms, indent=2))
+        shutil.copytree(ctx.input("poses", "images"), ctx.out / "images")
+        unit_points = points @ world_to_unit[:3, :3].T + world_to_unit[:3, 3]
+        np.savez(ctx.output("points_unit.npz"), xyz=unit_points, rgb=colours)
+        unit_centres = centres @ world_to_unit[:3, :3].T + world_to_unit[:3, 3]
+        plot_cameras(ctx.output("cameras.png"), unit_centres, unit_points, colours)
+        record = {
+            "world_to_unit": world_to_unit.tolist(), "up_world": norm.up.tolist(), "up_unit": [0, 0, 1],
+            "centre_world": norm.centre.tolist(), "radius_world": norm.radius,
+            "ground_height_unit": norm.ground_height, "known_length_m": params.known_length or None,
+            "unit": "metres" if params.known_length else "capture radius",
+        }
+        ctx.output("normalization.json").write_text(json.dumps(record, indent=2))
+        inside = np.linalg.norm(unit_points, axis=1) < 1
+        return {
+            "cameras": len(frames),
+            "radius_world": round(norm.radius, 4),
+            "camera_distance_unit": round(float(np.median(np.linalg.norm(unit_centres, axis=1))), 3),
+            "ground_found": norm.ground_height is not None,
+            "object_points": norm.object_points,
+            "sparse_points_inside_unit_sphere": int(inside.sum()),
+        }

@@ -1,0 +1,98 @@
+"""poses: camera poses and a sparse point cloud with COLMAP (pycolmap), largest model, undistorted."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from capture2mesh.engine import Stage, StageContext, runtime, setting
+from capture2mesh.errors import InputError
+
+
+@dataclass(frozen=True)
+class PosesParams:
+    camera_model: Literal["SIMPLE_RADIAL", "OPENCV", "RADIAL", "PINHOLE"] = setting(
+        "SIMPLE_RADIAL", "One camera shared by all frames; undistorted to PINHOLE afterwards.")
+    overlap: int = setting(10, "Sequential matching: each frame is matched with this many following ones.")
+    loop_pairs: int = setting(8, "The first and last N frames are matched too, closing a 360° orbit.")
+    exhaustive_below: int = setting(60, "Unordered image sets smaller than this are matched exhaustively.")
+    max_features: int = setting(8192, "SIFT features per image at most.")
+    min_registered: float = setting(0.4, "Fail when fewer than this fraction of frames get a pose.")
+    warn_registered: float = setting(0.8, "Warn when fewer than this fraction of frames get a pose.")
+    seed: int = setting(0, "Random seed of the mapper (reproducible poses).")
+    threads: int = runtime(-1, "COLMAP threads (-1 = all cores).")
+
+
+class PosesStage(Stage):
+    name = "poses"
+    version = "1"
+    summary = "Estimate camera poses with COLMAP; keep the largest model; undistort."
+    Params = PosesParams
+    inputs = ("frames",)
+    outputs = ("sparse/", "images/", "poses.json", "points.npz")
+    key_figures = ("registered", "total", "mean_reprojection_error_px", "points")
+    isolated = True  # pycolmap crashes in a process that imported torch; glog goes to the log
+
+    def run(self, ctx: StageContext, params: PosesParams) -> dict[str, Any]:
+        from capture2mesh.capture import sfm
+
+        frames = json.loads(ctx.input("frames", "frames.json").read_text())
+        names = [entry["file"].split("/", 1)[1] for entry in frames["frames"]]
+        images = ctx.input("frames", "images")
+        options = sfm.SfmOptions(
+            camera_model=params.camera_model, ordered=frames["source_kind"] == "video",
+            overlap=params.overlap, loop_pairs=params.loop_pairs,
+            exhaustive_below=params.exhaustive_below, max_features=params.max_features,
+            threads=params.threads, seed=params.seed,
+        )
+        scratch = ctx.out / ".scratch"
+        with ctx.progress("registering frames", len(names)) as bar:
+            result = sfm.reconstruct(images, names, scratch, options, on_registered=lambda _n: bar.advance())
+        ratio = len(result.registered) / len(names)
+        ctx.log.info("models: %d; registered %d/%d", result.models, len(result.registered), len(names))
+        advice = ("Film a slower orbit with more overlap between frames, in more light, and give a "
+                  "plain object some texture around it (a patterned cloth or newspaper).")
+        if ratio < params.min_registered:
+            raise InputError(
+                f"COLMAP could pose only {len(result.registered)} of {len(names)} frames "
+                f"({ratio:.0%}; at least {params.min_registered:.0%} are needed).", advice)
+        if ratio < params.warn_registered:
+            ctx.warn(f"only {len(result.registered)} of {len(names)} frames were posed ({ratio:.0%}); "
+                     f"unposed frames are dropped. {advice}")
+        undistorted = sfm.undistort(result.reconstruction, images, ctx.out, scratch)
+        sparse = ctx.output("sparse/x").parent
+        undistorted.write_binary(sparse)
+        camera = next(iter(undistorted.cameras.values()))
+        poses = {
+            "camera": {"model": camera.model_name, "width": camera.width, "height": camera.height,
+                       "K": camera.calibration_matrix().tolist()},
+            "frames": [
+                {"file": f"images/{image.name}",
+                 "cam_from_world": image.cam_from_world().matrix().tolist()}
+                for image in sorted(undistorted.images.values(), key=lambda im: im.name)
+            ],
+            "unregistered": result.unregistered,
+        }
+        ctx.output("poses.json").write_text(json.dumps(poses, indent=2))
+        points = list(undistorted.points3D.values())
+        np.savez(ctx.output("points.npz"),
+                 xyz=np.array([p.xyz for p in points], dtype=np.float64).reshape(-1, 3),
+                 rgb=np.array([p.color for p in points], dtype=np.uint8).reshape(-1, 3),
+                 error=np.array([p.error for p in points], dtype=np.float64),
+                 track_length=np.array([p.track.length() for p in points], dtype=np.int32))
+        shutil.rmtree(scratch)
+        original_camera = next(iter(result.reconstruction.cameras.values()))
+        return {
+            "registered": len(result.registered),
+            "total": len(names),
+            "registered_ratio": round(ratio, 4),
+            "models": result.models,
+            **{k: round(v, 4) if isinstance(v, float) else v for k, v in sfm.figures(result.reconstruction).items()},
+            "camera": {"model": original_camera.model_name, "params": list(map(float, original_camera.params))},
+            "timings_s": {k: round(v, 2) for k, v in result.timings.items()},
+            "unregistered": result.unregistered,
+        }
