@@ -7,9 +7,9 @@ from capture2mesh.stages.poses import PosesStage
 
 PIPELINE = Pipeline(
     name="preview",
-    description="CPU-sized: ~60 frames at up to 640 px.",
+    description="CPU-sized: ~60 frames at up to 960 px.",
     steps=(
-        Step(FramesStage, {"target_frames": 60, "max_side": 640}),
+        Step(FramesStage, {"target_frames": 60, "max_side": 960}),
         Step(PosesStage),
         Step(NormalizeStage),
     ),

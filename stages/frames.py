@@ -20,6 +20,7 @@ class FramesParams:
     target_frames: int = setting(60, "How many frames to keep, spread over the whole capture.")
     max_side: int = setting(640, "Longest image side after resizing, in pixels.")
     min_frames: int = setting(20, "Fewer usable frames than this is an error (too few views to reconstruct).")
+    min_duration_s: float = setting(3.0, "A video shorter than this is too short to orbit an object.")
     blur_ratio: float = setting(0.35, "Reject a frame whose sharpness is below this fraction of the capture's median.")
     duplicate_threshold: float = setting(1.0, "Mean grey-level difference (0–255) below which a frame repeats the previous one.")
     dark: float = setting(20.0, "Mean grey level below which a frame is underexposed.")
@@ -51,7 +52,11 @@ class FramesStage(Stage):
         else:
             if source.stat().st_size == 0:
                 raise InputError(f"{source.name} is empty (0 bytes).", "Copy the video again.")
-            total = capture.count_video_frames(source)
+            total, duration = capture.video_length(source)
+            if 0 < duration < params.min_duration_s:
+                raise InputError(
+                    f"{source.name} is only {duration:.1f} s long; at least {params.min_duration_s:g} s are needed.",
+                    "Film a slow, full orbit around the object (10–30 s).")
             if total <= 0:
                 total = sum(1 for _ in capture.iter_video(source, 64))
             stream, kind = capture.iter_video(source, params.max_side), "video"
@@ -63,7 +68,7 @@ class FramesStage(Stage):
         kept = selection.kept
         ctx.log.info("kept %d of %d frames; rejected %s", len(kept), selection.source_frames, selection.rejected)
         if len(kept) < params.min_frames:
-            reasons = {k: v for k, v in selection.rejected.items() if v and k != "not_chosen"}
+            reasons = {capture.REASONS[k]: v for k, v in selection.rejected.items() if v and k != "not_chosen"}
             raise InputError(
                 f"Only {len(kept)} usable frames in {source.name} ({selection.source_frames} in the "
                 f"source; rejected: {reasons or 'none'}); at least {params.min_frames} are needed.",

@@ -26,7 +26,7 @@ class NormalizeParams:
 
 class NormalizeStage(Stage):
     name = "normalize"
-    version = "1"
+    version = "2"
     summary = "Centre, orient (z up) and scale the capture so the object fills the unit sphere."
     Params = NormalizeParams
     inputs = ("poses",)

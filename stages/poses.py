@@ -21,6 +21,9 @@ class PosesParams:
     loop_pairs: int = setting(8, "The first and last N frames are matched too, closing a 360° orbit.")
     exhaustive_below: int = setting(60, "Unordered image sets smaller than this are matched exhaustively.")
     max_features: int = setting(8192, "SIFT features per image at most.")
+    domain_size_pooling: bool = setting(True, "DSP-SIFT: more matches on weakly textured objects, ~40 % slower extraction.")
+    min_pose_inliers: int = setting(15, "Feature inliers needed to register one more frame (COLMAP's default: 30).")
+    min_init_inliers: int = setting(50, "Inliers needed for the initial frame pair (COLMAP's default: 100).")
     min_registered: float = setting(0.4, "Fail when fewer than this fraction of frames get a pose.")
     warn_registered: float = setting(0.8, "Warn when fewer than this fraction of frames get a pose.")
     seed: int = setting(0, "Random seed of the mapper (reproducible poses).")
@@ -29,7 +32,7 @@ class PosesParams:
 
 class PosesStage(Stage):
     name = "poses"
-    version = "1"
+    version = "2"
     summary = "Estimate camera poses with COLMAP; keep the largest model; undistort."
     Params = PosesParams
     inputs = ("frames",)
@@ -47,6 +50,8 @@ class PosesStage(Stage):
             camera_model=params.camera_model, ordered=frames["source_kind"] == "video",
             overlap=params.overlap, loop_pairs=params.loop_pairs,
             exhaustive_below=params.exhaustive_below, max_features=params.max_features,
+            domain_size_pooling=params.domain_size_pooling, min_pose_inliers=params.min_pose_inliers,
+            min_init_inliers=params.min_init_inliers,
             threads=params.threads, seed=params.seed,
         )
         scratch = ctx.out / ".scratch"
@@ -91,6 +96,7 @@ class PosesStage(Stage):
             "total": len(names),
             "registered_ratio": round(ratio, 4),
             "models": result.models,
+            "matching": result.matching,
             **{k: round(v, 4) if isinstance(v, float) else v for k, v in sfm.figures(result.reconstruction).items()},
             "camera": {"model": original_camera.model_name, "params": list(map(float, original_camera.params))},
             "timings_s": {k: round(v, 2) for k, v in result.timings.items()},

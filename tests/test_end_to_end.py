@@ -1,27 +1,100 @@
-"""What `make run` does, at full example size: render the example, run the pipeline on it."""
+"""The pipeline on real-sized captures: the bundled example and the shared watch photos (slow)."""
 
 from __future__ import annotations
 
 import json
+import subprocess
+from pathlib import Path
 
+import numpy as np
 import pytest
+import trimesh
 from typer.testing import CliRunner
 
+from capture2mesh.capture.alignment import rotation_angle_deg, similarity
 from capture2mesh.cli import app
+from tests.conftest import requires_shared
 
 runner = CliRunner()
+OPENCV = np.diag([1.0, -1.0, -1.0, 1.0])
+pytestmark = pytest.mark.slow
 
 
-@pytest.mark.slow
-def test_default_example_through_the_pipeline(tmp_path):
-    example = tmp_path / "example"
+@pytest.fixture(scope="module")
+def default_example(tmp_path_factory) -> Path:
+    example = tmp_path_factory.mktemp("e2e") / "example"
     assert runner.invoke(app, ["example", str(example)]).exit_code == 0
-    assert len(json.loads((example / "transforms.json").read_text())["frames"]) == 60
-    work = tmp_path / "work"
-    first = runner.invoke(app, ["run", str(example / "video.mp4"), "--work", str(work)])
-    assert first.exit_code == 0, first.output
+    return example
+
+
+def run_to_normalize(source: Path, work: Path) -> dict:
+    result = runner.invoke(app, ["run", str(source), "--work", str(work)])
+    assert result.exit_code == 0, result.output
     status = json.loads(runner.invoke(app, ["status", "--work", str(work), "--json"]).output)
-    frames = status["stages"][0]
-    assert frames["state"] == "SUCCESS" and frames["figures"]["kept"] >= 55
-    second = runner.invoke(app, ["run", str(example / "video.mp4"), "--work", str(work)])
-    assert second.exit_code == 0 and "cached" in second.output
+    return {row["stage"]: row for row in status["stages"]}
+
+
+def camera_poses(transforms: Path) -> dict[str, np.ndarray]:
+    data = json.loads(transforms.read_text())
+    return {Path(f["file_path"]).stem: np.asarray(f["transform_matrix"]) @ OPENCV for f in data["frames"]}
+
+
+def test_example_capture_is_posed_exactly_and_normalized_around_the_object(default_example, tmp_path):
+    stages = run_to_normalize(default_example / "video.mp4", tmp_path / "work")
+    poses = stages["poses"]["figures"]
+    assert poses["registered"] == poses["total"] == stages["frames"]["figures"]["kept"] >= 55
+
+    truth = camera_poses(default_example / "transforms.json")
+    estimate = camera_poses(Path(stages["normalize"]["folder"]) / "transforms.json")
+    names = sorted(estimate)
+    ours = np.array([estimate[n][:3, 3] for n in names])
+    theirs = np.array([truth[n][:3, 3] for n in names])
+    scale, rotation, translation = similarity(ours, theirs)
+    orbit_radius = np.median(np.linalg.norm(theirs - theirs.mean(axis=0), axis=1))
+    centre_error = np.linalg.norm(scale * ours @ rotation.T + translation - theirs, axis=1)
+    assert centre_error.max() < 0.005 * orbit_radius
+    angles = [rotation_angle_deg(rotation @ estimate[n][:3, :3], truth[n][:3, :3]) for n in names]
+    assert max(angles) < 0.3
+
+    gt_object = trimesh.load(default_example / "object.ply").vertices
+    in_unit = (gt_object - translation) @ rotation / scale
+    assert np.linalg.norm(in_unit, axis=1).max() < 1.0
+    assert np.ptp(in_unit, axis=0).max() / 2 >= 0.35
+
+    second = runner.invoke(app, ["run", str(default_example / "video.mp4"), "--work", str(tmp_path / "work")])
+    assert second.exit_code == 0 and second.output.count("cached") == 3
+
+
+def _watch_video(tmp_path: Path, portrait_hevc: bool) -> Path:
+    import imageio_ffmpeg
+
+    photos = requires_shared("data/watch_photos")
+    ffmpeg = imageio_ffmpeg.get_ffmpeg_exe()
+    frames = ["-framerate", "4", "-pattern_type", "glob", "-i", str(photos / "*.jpg")]
+    if not portrait_hevc:
+        video = tmp_path / "watch.mp4"
+        subprocess.run([ffmpeg, "-y", "-loglevel", "error", *frames, "-c:v", "libx264", "-crf", "14",
+                        "-pix_fmt", "yuv420p", str(video)], check=True)
+        return video
+    # A phone held upright stores landscape pixels and a rotation flag: do the same.
+    landscape = tmp_path / "landscape.mov"
+    subprocess.run([ffmpeg, "-y", "-loglevel", "error", *frames, "-vf", "transpose=2", "-c:v", "libx265",
+                    "-x265-params", "log-level=error:crf=18", "-pix_fmt", "yuv420p", "-tag:v", "hvc1",
+                    str(landscape)], check=True)
+    video = tmp_path / "watch_portrait.mov"
+    subprocess.run([ffmpeg, "-y", "-loglevel", "error", "-display_rotation", "-90", "-i", str(landscape),
+                    "-c", "copy", str(video)], check=True)
+    return video
+
+
+@pytest.mark.parametrize("kind", ["image_folder", "h264_video", "portrait_hevc_mov"])
+def test_real_phone_photos_are_posed(tmp_path, kind):
+    if kind == "image_folder":
+        source = requires_shared("data/watch_photos")
+    else:
+        source = _watch_video(tmp_path, portrait_hevc=kind == "portrait_hevc_mov")
+    stages = run_to_normalize(source, tmp_path / "work")
+    frames, poses = stages["frames"]["figures"], stages["poses"]["figures"]
+    assert frames["size"][1] > frames["size"][0]  # upright portrait frames
+    assert poses["registered"] >= 0.9 * poses["total"]
+    assert poses["mean_reprojection_error_px"] < 1.0

@@ -43,10 +43,24 @@ def _score(stem: str, index: int, image: np.ndarray, max_side: int) -> Candidate
     return Candidate(index, stem, image, sharpness, float(gray.mean()), clipped, thumbnail)
 
 
-def count_video_frames(path: Path) -> int:
+REASONS = {
+    "blurred": "blurred or featureless",
+    "underexposed": "underexposed (too dark)",
+    "overexposed": "overexposed (too bright)",
+    "duplicate": "duplicate (camera still)",
+    "not_chosen": "a sharper frame was near",
+}
+
+
+def video_length(path: Path) -> tuple[int, float]:
+    """(frame count, duration in seconds) from the container; (0, 0.0) when unknown."""
     capture = cv2.VideoCapture(str(path))
     try:
-        return int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) if capture.isOpened() else 0
+        if not capture.isOpened():
+            return 0, 0.0
+        count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
+        fps = capture.get(cv2.CAP_PROP_FPS)
+        return count, (count / fps if fps > 0 and count > 0 else 0.0)
     finally:
         capture.release()
 

@@ -2,7 +2,8 @@
 
 1. Centre: the point closest to all cameras' optical axes (the object the photographer orbits).
 2. Up: the normal of the plane the camera centres lie on (an orbit), signed to agree with the
-   cameras' own up direction (phones are held upright); for a degenerate orbit, that direction.
+   cameras' own mean up direction (phones are held upright); that mean itself when the orbit is
+   degenerate or its plane is more than 40° off it (an object on a wall, filmed from the front).
 3. Ground: a RANSAC plane through the sparse points, nearly perpendicular to up, below the centre.
 4. Object: sparse points above the ground inside the look-at region; centre and radius from their
    robust percentiles, so the unit sphere holds the object with a margin, not the whole room.
@@ -51,8 +52,11 @@ def orbit_up(centres: np.ndarray, camera_ups: np.ndarray) -> np.ndarray:
     _, singular, vt = np.linalg.svd(offsets, full_matrices=False)
     if len(centres) < 4 or singular[1] < 0.2 * singular[0]:
         return mean_up  # a straight pass, not an orbit: the plane is ill-defined
-    normal = vt[2]
-    return normal if normal @ mean_up > 0 else -normal
+    normal = vt[2] if vt[2] @ mean_up > 0 else -vt[2]
+    if normal @ mean_up < np.cos(np.radians(40.0)):
+        # The cameras' plane is not the ground's: e.g. an object on a wall, filmed from the front.
+        return mean_up
+    return normal
 
 
 def rotation_to_z(up: np.ndarray) -> np.ndarray:

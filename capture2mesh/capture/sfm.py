@@ -26,6 +26,16 @@ class SfmOptions:
     exhaustive_below: int = 60
     """Unordered sets with fewer images are matched exhaustively; larger ones sequentially."""
     max_features: int = 8192
+    domain_size_pooling: bool = True
+    """DSP-SIFT: more matches on weakly textured objects (watch photos: 37 → 42 of 44 posed)."""
+    min_pose_inliers: int = 15
+    """Inliers needed to register one more image (COLMAP: 30); low-texture captures need fewer."""
+    min_init_inliers: int = 50
+    """Inliers needed for the initial image pair (COLMAP: 100)."""
+    retry_below: float = 0.9
+    """Ordered captures with fewer frames posed than this fraction are matched exhaustively too."""
+    exhaustive_retry_max: int = 200
+    """…when they have at most this many frames (exhaustive matching grows with the square)."""
     threads: int = -1
     seed: int = 0
 
@@ -37,6 +47,7 @@ class SfmResult:
     registered: list[str]
     unregistered: list[str]
     timings: dict[str, float] = field(default_factory=dict)
+    matching: str = ""
 
 
 def _loop_closure_pairs(names: list[str], count: int) -> list[tuple[str, str]]:
@@ -59,51 +70,73 @@ def reconstruct(images: Path, names: list[str], work: Path, options: SfmOptions,
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.num_threads = options.threads
     extraction.sift.max_num_features = options.max_features
+    extraction.sift.domain_size_pooling = options.domain_size_pooling
     pycolmap.extract_features(database, images, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
                               reader_options=reader, extraction_options=extraction,
                               device=pycolmap.Device.cpu)
     timings["extract_s"] = time.perf_counter() - start
 
-    start = time.perf_counter()
     matching = pycolmap.FeatureMatchingOptions()
     matching.num_threads = options.threads
-    if options.ordered or len(names) >= options.exhaustive_below:
-        pairing = pycolmap.SequentialPairingOptions()
-        pairing.overlap = options.overlap
-        pycolmap.match_sequential(database, matching_options=matching, pairing_options=pairing,
-                                  device=pycolmap.Device.cpu)
-        pairs = _loop_closure_pairs(names, options.loop_pairs)
-        if pairs:
-            pair_file = work / "loop_pairs.txt"
-            pair_file.write_text("".join(f"{a} {b}\n" for a, b in pairs))
-            imported = pycolmap.ImportedPairingOptions()
-            imported.match_list_path = str(pair_file)
-            pycolmap.match_image_pairs(database, matching_options=matching, pairing_options=imported,
-                                       device=pycolmap.Device.cpu)
-    else:
+    start = time.perf_counter()
+    exhaustive = not options.ordered and len(names) < options.exhaustive_below
+    if exhaustive:
         pycolmap.match_exhaustive(database, matching_options=matching, device=pycolmap.Device.cpu)
+    else:
+        _match_sequential_with_loop(database, names, work, matching, options)
     timings["match_s"] = time.perf_counter() - start
+    models = _map(database, images, work / "sparse", options, on_registered, timings)
+    strategy = "exhaustive" if exhaustive else "sequential+loop"
+    if not exhaustive and len(names) <= options.exhaustive_retry_max and \
+            _largest(models) < options.retry_below * len(names):
+        # The order did not hold (frames jump around): match every pair too and map again.
+        start = time.perf_counter()
+        pycolmap.match_exhaustive(database, matching_options=matching, device=pycolmap.Device.cpu)
+        timings["match_retry_s"] = time.perf_counter() - start
+        models = _map(database, images, work / "sparse_retry", options, on_registered, timings)
+        strategy = "sequential+loop, then exhaustive"
+    if not models:
+        return SfmResult(pycolmap.Reconstruction(), 0, [], list(names), timings, strategy)
+    best = max(models.values(), key=lambda model: model.num_reg_images())
+    registered = sorted(image.name for image in best.images.values() if image.has_pose)
+    unregistered = sorted(set(names) - set(registered))
+    return SfmResult(best, len(models), registered, unregistered, timings, strategy)
 
+
+def _largest(models: dict) -> int:
+    return max((model.num_reg_images() for model in models.values()), default=0)
+
+
+def _match_sequential_with_loop(database: Path, names: list[str], work: Path,
+                                matching: pycolmap.FeatureMatchingOptions, options: SfmOptions) -> None:
+    pairing = pycolmap.SequentialPairingOptions()
+    pairing.overlap = options.overlap
+    pycolmap.match_sequential(database, matching_options=matching, pairing_options=pairing,
+                              device=pycolmap.Device.cpu)
+    pairs = _loop_closure_pairs(names, options.loop_pairs)
+    if pairs:
+        pair_file = work / "loop_pairs.txt"
+        pair_file.write_text("".join(f"{a} {b}\n" for a, b in pairs))
+        imported = pycolmap.ImportedPairingOptions()
+        imported.match_list_path = str(pair_file)
+        pycolmap.match_image_pairs(database, matching_options=matching, pairing_options=imported,
+                                   device=pycolmap.Device.cpu)
+
+
+def _map(database: Path, images: Path, out: Path, options: SfmOptions,
+         on_registered: Callable[[int], None] | None, timings: dict[str, float]) -> dict:
     start = time.perf_counter()
     pipeline = pycolmap.IncrementalPipelineOptions()
     pipeline.num_threads = options.threads
     pipeline.random_seed = options.seed
-    registered_count = [0]
-
-    def next_image() -> None:
-        registered_count[0] += 1
-        if on_registered:
-            on_registered(registered_count[0])
-
-    models = pycolmap.incremental_mapping(database, images, work / "sparse", options=pipeline,
-                                          next_image_callback=next_image)
-    timings["map_s"] = time.perf_counter() - start
-    if not models:
-        return SfmResult(pycolmap.Reconstruction(), 0, [], list(names), timings)
-    best = max(models.values(), key=lambda model: model.num_reg_images())
-    registered = sorted(image.name for image in best.images.values() if image.has_pose)
-    unregistered = sorted(set(names) - set(registered))
-    return SfmResult(best, len(models), registered, unregistered, timings)
+    pipeline.mapper.abs_pose_min_num_inliers = options.min_pose_inliers
+    pipeline.mapper.abs_pose_min_inlier_ratio = 0.15
+    pipeline.mapper.init_min_num_inliers = options.min_init_inliers
+    out.mkdir(parents=True, exist_ok=True)
+    models = pycolmap.incremental_mapping(database, images, out, options=pipeline,
+                                          next_image_callback=(lambda: on_registered(1)) if on_registered else None)
+    timings["map_s"] = timings.get("map_s", 0.0) + time.perf_counter() - start
+    return models
 
 
 def undistort(reconstruction: pycolmap.Reconstruction, images: Path, out: Path, work: Path) -> pycolmap.Reconstruction:

@@ -34,7 +34,7 @@ class ExampleSpec:
     horizontal_fov_deg: float = 60.0
     jitter: float = 0.02
     supersample: int = 2
-    fps: int = 10
+    fps: int = 5
     mesh: str | None = None
     """A textured mesh to render instead of the procedural object (scaled to 1 unit high)."""
 

@@ -63,11 +63,12 @@ def test_blurred_and_repeated_frames_are_rejected(tiny_example, tmp_path):
     assert figures["kept"] == 15 - 6
 
 
-@pytest.mark.parametrize("case", ["empty", "text", "black", "two_images", "mixed_sizes"])
+@pytest.mark.parametrize("case", ["empty", "text", "black", "one_second", "uniform", "two_images", "mixed_sizes"])
 def test_bad_input_is_a_clear_error_and_caches_nothing(tiny_example, tmp_path, case):
     images = example_images(tiny_example)
     expected = {"empty": "empty", "text": "Cannot read", "black": "underexposed",
-                "two_images": "Only 2 usable frames", "mixed_sizes": "mixed sizes"}[case]
+                "two_images": "Only 2 usable frames", "mixed_sizes": "mixed sizes",
+                "one_second": "only 1.0 s long", "uniform": "blurred or featureless"}[case]
     if case == "empty":
         source = tmp_path / "empty.mp4"
         source.write_bytes(b"")
@@ -76,6 +77,10 @@ def test_bad_input_is_a_clear_error_and_caches_nothing(tiny_example, tmp_path, c
         source.write_text("this is not a video\n" * 50)
     elif case == "black":
         source = video_from(tmp_path / "black.mp4", [np.zeros_like(images[0])] * 30)
+    elif case == "one_second":
+        source = video_from(tmp_path / "short.mp4", images[:10], fps=10)
+    elif case == "uniform":
+        source = video_from(tmp_path / "grey.mp4", [np.full_like(images[0], 128)] * 30)
     elif case == "two_images":
         source = folder_from(tmp_path / "two", images[:2])
     else:
@@ -85,3 +90,28 @@ def test_bad_input_is_a_clear_error_and_caches_nothing(tiny_example, tmp_path, c
     assert expected in " ".join(result.output.split())
     assert "Traceback" not in result.output
     assert no_stage_done(tmp_path / "w")
+
+
+def test_portrait_hevc_with_rotation_flag_comes_out_upright(tiny_example, tmp_path):
+    import subprocess
+
+    import imageio_ffmpeg
+
+    landscape = tmp_path / "landscape.mov"
+    ffmpeg = imageio_ffmpeg.get_ffmpeg_exe()
+    subprocess.run([ffmpeg, "-y", "-loglevel", "error", "-framerate", "5", "-i",
+                    str(tiny_example / "images" / "frame_%05d.png"), "-c:v", "libx265",
+                    "-x265-params", "log-level=error", "-pix_fmt", "yuv420p", "-tag:v", "hvc1",
+                    str(landscape)], check=True)
+    portrait = tmp_path / "portrait.mov"  # as a phone held upright writes it: a rotation flag
+    subprocess.run([ffmpeg, "-y", "-loglevel", "error", "-display_rotation", "90", "-i",
+                    str(landscape), "-c", "copy", str(portrait)], check=True)
+    result = run_frames(portrait, tmp_path / "w", "frames.target_frames=8", "frames.min_frames=4")
+    assert result.exit_code == 0, result.output
+    folder = frames_folder(tmp_path / "w")
+    image = cv2.imread(str(next((folder / "images").iterdir())))
+    assert image.shape[:2] == (160, 120)  # upright: taller than wide
+    source = cv2.imread(str(tiny_example / "images" / "frame_00000.png"))
+    first = cv2.imread(str(folder / "images" / "frame_00000.png"))
+    turned = cv2.rotate(source, cv2.ROTATE_90_COUNTERCLOCKWISE)
+    assert np.abs(first.astype(float) - turned).mean() < 12  # turned the way the flag says

@@ -1,0 +1,61 @@
+from __future__ import annotations
+
+import numpy as np
+
+from capture2mesh.capture.alignment import rotation_angle_deg, similarity
+from capture2mesh.capture.normalize import closest_point_to_axes, normalize_scene, orbit_up, rotation_to_z
+
+
+def _orbit(n=36, radius=3.0, elevation_deg=30.0, target=(0.2, -0.1, 0.5), up=(0, 0, 1)):
+    """Cameras on a tilted ring looking at `target`; returns centres, forward and up vectors."""
+    up = np.asarray(up, float) / np.linalg.norm(up)
+    rotation = rotation_to_z(up).T  # z → up
+    angles = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    e = np.radians(elevation_deg)
+    local = np.stack([np.cos(e) * np.cos(angles), np.cos(e) * np.sin(angles), np.full(n, np.sin(e))], 1)
+    centres = radius * local @ rotation.T + target
+    forward = np.asarray(target) - centres
+    forward /= np.linalg.norm(forward, axis=1, keepdims=True)
+    right = np.cross(forward, up)
+    right /= np.linalg.norm(right, axis=1, keepdims=True)
+    camera_up = np.cross(right, forward)
+    return centres, forward, camera_up
+
+
+def test_closest_point_to_axes_is_the_common_target():
+    centres, forward, _ = _orbit()
+    assert np.allclose(closest_point_to_axes(centres, forward), [0.2, -0.1, 0.5], atol=1e-9)
+
+
+def test_orbit_up_follows_the_ring_not_the_world_axes():
+    tilted = np.array([0.3, -0.2, 1.0])
+    centres, _, camera_up = _orbit(up=tilted)
+    up = orbit_up(centres, camera_up)
+    assert np.allclose(up, tilted / np.linalg.norm(tilted), atol=1e-9)
+
+
+def test_object_on_a_ground_plane_fills_the_unit_sphere():
+    rng = np.random.default_rng(0)
+    centres, forward, camera_up = _orbit(target=(0, 0, 0.5))
+    obj = rng.normal(size=(800, 3)) * [0.3, 0.3, 0.25] + [0, 0, 0.5]
+    obj = obj[obj[:, 2] > 0]
+    ground = np.column_stack([rng.uniform(-3, 3, (3000, 2)), np.zeros(3000)])
+    far_wall = rng.uniform(-1, 1, (500, 3)) + [9, 0, 1]
+    result = normalize_scene(centres, forward, camera_up, np.vstack([obj, ground, far_wall]))
+    unit = obj @ result.world_to_unit()[:3, :3].T + result.world_to_unit()[:3, 3]
+    radius = np.linalg.norm(unit, axis=1)
+    assert np.percentile(radius, 99) < 1.0 and radius.max() < 1.2
+    assert np.ptp(unit[:, 0]) > 0.7  # spans the sphere, not a speck in a room-sized sphere
+    assert result.ground_height is not None
+    assert abs(result.ground_height - (0 - result.centre[2]) / result.radius) < 0.05
+    assert np.allclose(result.up, [0, 0, 1], atol=1e-6)
+
+
+def test_similarity_recovers_scale_rotation_translation():
+    rng = np.random.default_rng(1)
+    points = rng.normal(size=(50, 3))
+    rotation = rotation_to_z(np.array([1.0, 2.0, 3.0]))
+    moved = 2.5 * points @ rotation.T + [1, 2, 3]
+    scale, estimated, translation = similarity(points, moved)
+    assert abs(scale - 2.5) < 1e-9 and rotation_angle_deg(estimated, rotation) < 1e-5
+    assert np.allclose(translation, [1, 2, 3])
