@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 
 from capture2mesh.capture import frames as capture
+from capture2mesh.capture import importers
 from capture2mesh.engine import SOURCE, Stage, StageContext, runtime, setting
 from capture2mesh.errors import InputError
 
@@ -31,11 +32,11 @@ class FramesParams:
 
 class FramesStage(Stage):
     name = "frames"
-    version = "1"
+    version = "2"
     summary = "Sample sharp, distinct frames from the video or image folder."
     Params = FramesParams
     inputs = (SOURCE,)
-    outputs = ("images/", "frames.json", "contact_sheet.jpg")
+    outputs = ("images/", "masks/", "frames.json", "contact_sheet.jpg")
     key_figures = ("source_frames", "kept")
 
     def run(self, ctx: StageContext, params: FramesParams) -> dict[str, Any]:
@@ -43,12 +44,16 @@ class FramesStage(Stage):
         assert source is not None
         if params.threads:
             cv2.setNumThreads(params.threads)
+        ctx.output("masks/x").parent.mkdir(exist_ok=True)  # filled only by captures that ship masks
+        kind = importers.source_kind(source)
+        if kind in ("transforms", "neus"):
+            return self._import_posed(ctx, params, importers.read_posed(source))
         if source.is_dir():
             paths = capture.list_images(source)
             if not paths:
                 raise InputError(f"The folder {source} holds no images.",
                                  f"Put JPEG/PNG images in it ({', '.join(sorted(capture.IMAGE_SUFFIXES))}).")
-            total, stream, kind = len(paths), capture.iter_images(source, params.max_side), "images"
+            total, stream = len(paths), capture.iter_images(source, params.max_side)
         else:
             if source.stat().st_size == 0:
                 raise InputError(f"{source.name} is empty (0 bytes).", "Copy the video again.")
@@ -59,7 +64,7 @@ class FramesStage(Stage):
                     "Film a slow, full orbit around the object (10–30 s).")
             if total <= 0:
                 total = sum(1 for _ in capture.iter_video(source, 64))
-            stream, kind = capture.iter_video(source, params.max_side), "video"
+            stream = capture.iter_video(source, params.max_side)
         with ctx.progress("scoring frames", total) as bar:
             selection = capture.select_frames(
                 stream, total, params.target_frames, params.blur_ratio, params.duplicate_threshold,
@@ -99,3 +104,40 @@ class FramesStage(Stage):
             "sharpness": {"min": float(sharp.min()), "median": float(np.median(sharp)),
                           "max": float(sharp.max())},
         }
+
+    def _import_posed(self, ctx: StageContext, params: FramesParams,
+                      posed: importers.PosedCapture) -> dict[str, Any]:
+        """Poses are given: keep every image (no selection), resized, intrinsics scaled to match."""
+        for missing in posed.skipped:
+            ctx.warn(f"{missing} is listed in transforms.json but missing: skipped")
+        entries, kept = [], []
+        with ctx.progress("importing posed images", len(posed.images)) as bar:
+            for index, item in enumerate(posed.images):
+                image = cv2.imread(str(item.path), cv2.IMREAD_COLOR)
+                if posed.distortion is not None:
+                    image = cv2.undistort(image, item.K, posed.distortion)
+                scale = min(1.0, params.max_side / max(image.shape[:2]))
+                if scale < 1.0:
+                    image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+                K = item.K.copy()
+                K[:2] *= scale
+                name = item.path.stem
+                cv2.imwrite(str(ctx.output(f"images/{name}.png")), image)
+                if item.mask is not None:
+                    mask = cv2.imread(str(item.mask), cv2.IMREAD_GRAYSCALE)
+                    mask = cv2.resize(mask, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_NEAREST)
+                    cv2.imwrite(str(ctx.output(f"masks/{name}.png")), mask)
+                entries.append({"file": f"images/{name}.png", "source_index": index, "K": K.tolist(),
+                                "cam_from_world": item.cam_from_world.tolist()})
+                kept.append(image)
+                bar.advance()
+        cv2.imwrite(str(ctx.output("contact_sheet.jpg")), capture.contact_sheet(kept),
+                    [cv2.IMWRITE_JPEG_QUALITY, 85])
+        record = {"source_kind": posed.kind, "frames": entries, "width": kept[0].shape[1],
+                  "height": kept[0].shape[0], "skipped": posed.skipped,
+                  "unit_from_world": posed.unit_from_world.tolist() if posed.unit_from_world is not None else None}
+        ctx.output("frames.json").write_text(json.dumps(record, indent=2))
+        return {"source_kind": posed.kind, "source_frames": len(posed.images) + len(posed.skipped),
+                "kept": len(kept), "skipped_missing": len(posed.skipped),
+                "masks": sum(1 for item in posed.images if item.mask is not None),
+                "size": [kept[0].shape[1], kept[0].shape[0]]}

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from capture2mesh.capture.normalize import normalize_scene
+from capture2mesh.capture.normalize import given_normalization, normalize_scene
 from capture2mesh.capture.plots import plot_cameras
 from capture2mesh.engine import Stage, StageContext, setting
 
@@ -21,12 +21,13 @@ class NormalizeParams:
     margin: float = setting(1.15, "Unit-sphere radius over the object's robust radius.")
     look_at_fraction: float = setting(0.6, "Sparse points farther than this × camera distance from the look-at point are scenery.")
     min_track_length: int = setting(3, "Sparse points seen in fewer images are ignored.")
+    use_given_sphere: bool = setting(True, "Keep the normalization a NeuS/DTU capture ships (its scale_mat) instead of computing one.")
     known_length: float = setting(0.0, "Optional: the object's real height in metres, stored for the export (0 = unknown).")
 
 
 class NormalizeStage(Stage):
     name = "normalize"
-    version = "2"
+    version = "3"
     summary = "Centre, orient (z up) and scale the capture so the object fills the unit sphere."
     Params = NormalizeParams
     inputs = ("poses",)
@@ -44,10 +45,14 @@ class NormalizeStage(Stage):
         centres = -np.einsum("nji,nj->ni", rotations, translations)  # c = −Rᵀ t
         viewing = rotations[:, 2, :]  # camera +z (forward) in world coordinates
         camera_up = -rotations[:, 1, :]  # camera −y (OpenCV y points down)
-        norm = normalize_scene(centres, viewing, camera_up, points, margin=params.margin,
-                               look_at_fraction=params.look_at_fraction)
+        given = poses.get("unit_from_world")
+        if given is not None and params.use_given_sphere:
+            norm = given_normalization(np.asarray(given))
+        else:
+            norm = normalize_scene(centres, viewing, camera_up, points, margin=params.margin,
+                                   look_at_fraction=params.look_at_fraction)
         world_to_unit = norm.world_to_unit()
-        K = np.asarray(poses["camera"]["K"])
+        intrinsics = [np.asarray(frame.get("K", poses["camera"]["K"])) for frame in poses["frames"]]
 
         # NeuS layout: world_mat = K [R|t] expressed in the aligned world (rotation only), and
         # scale_mat maps the unit sphere into that aligned world (scale + translation).
@@ -60,16 +65,17 @@ class NormalizeStage(Stage):
         frames = []
         for i, (frame, matrix) in enumerate(zip(poses["frames"], cam_from_world)):
             world_mat = np.eye(4)
-            world_mat[:3, :4] = K @ matrix @ align.T  # align.T: aligned world → COLMAP world
+            world_mat[:3, :4] = intrinsics[i] @ matrix @ align.T  # align.T: aligned world → COLMAP world
             arrays[f"world_mat_{i}"], arrays[f"scale_mat_{i}"] = world_mat, scale_mat
             camera_to_unit = np.eye(4)  # a rigid pose in unit coordinates (rotation stays orthonormal)
             camera_to_unit[:3, :3] = norm.rotation @ matrix[:, :3].T
             camera_to_unit[:3, 3] = world_to_unit[:3, :3] @ centres[i] + world_to_unit[:3, 3]
-            frames.append({"file_path": frame["file"], "transform_matrix": (camera_to_unit @ OPENCV_TO_OPENGL).tolist()})
+            K = intrinsics[i]
+            frames.append({"file_path": frame["file"], "fl_x": K[0, 0], "fl_y": K[1, 1], "cx": K[0, 2],
+                           "cy": K[1, 2], "transform_matrix": (camera_to_unit @ OPENCV_TO_OPENGL).tolist()})
         np.savez(ctx.output("cameras_sphere.npz"), **arrays)
         camera = poses["camera"]
-        transforms = {"camera_model": "PINHOLE", "w": camera["width"], "h": camera["height"],
-                      "fl_x": K[0, 0], "fl_y": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "frames": frames}
+        transforms = {"camera_model": "PINHOLE", "w": camera["width"], "h": camera["height"], "frames": frames}
         ctx.output("transforms.json").write_text(json.dumps(transforms, indent=2))
         shutil.copytree(ctx.input("poses", "images"), ctx.out / "images")
         unit_points = points @ world_to_unit[:3, :3].T + world_to_unit[:3, 3]

@@ -32,7 +32,7 @@ class PosesParams:
 
 class PosesStage(Stage):
     name = "poses"
-    version = "2"
+    version = "3"
     summary = "Estimate camera poses with COLMAP; keep the largest model; undistort."
     Params = PosesParams
     inputs = ("frames",)
@@ -44,6 +44,8 @@ class PosesStage(Stage):
         from capture2mesh.capture import sfm
 
         frames = json.loads(ctx.input("frames", "frames.json").read_text())
+        if "cam_from_world" in frames["frames"][0]:
+            return self._given(ctx, frames)
         names = [entry["file"].split("/", 1)[1] for entry in frames["frames"]]
         images = ctx.input("frames", "images")
         options = sfm.SfmOptions(
@@ -76,7 +78,7 @@ class PosesStage(Stage):
             "camera": {"model": camera.model_name, "width": camera.width, "height": camera.height,
                        "K": camera.calibration_matrix().tolist()},
             "frames": [
-                {"file": f"images/{image.name}",
+                {"file": f"images/{image.name}", "K": camera.calibration_matrix().tolist(),
                  "cam_from_world": image.cam_from_world().matrix().tolist()}
                 for image in sorted(undistorted.images.values(), key=lambda im: im.name)
             ],
@@ -102,3 +104,28 @@ class PosesStage(Stage):
             "timings_s": {k: round(v, 2) for k, v in result.timings.items()},
             "unregistered": result.unregistered,
         }
+
+    def _given(self, ctx: StageContext, frames: dict[str, Any]) -> dict[str, Any]:
+        """Poses came with the capture (transforms.json, NeuS/DTU): no COLMAP, no sparse points."""
+        import pycolmap
+
+        reconstruction = pycolmap.Reconstruction()
+        width, height = frames["width"], frames["height"]
+        for index, frame in enumerate(frames["frames"], start=1):
+            K = np.asarray(frame["K"])
+            reconstruction.add_camera_with_trivial_rig(pycolmap.Camera(
+                model="PINHOLE", width=width, height=height, camera_id=index,
+                params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]]))
+            image = pycolmap.Image(name=frame["file"].split("/", 1)[1], camera_id=index, image_id=index)
+            reconstruction.add_image_with_trivial_frame(image, pycolmap.Rigid3d(np.asarray(frame["cam_from_world"])))
+        reconstruction.write_binary(ctx.output("sparse/x").parent)
+        shutil.copytree(ctx.input("frames", "images"), ctx.out / "images")
+        poses = {"camera": {"model": "PINHOLE", "width": width, "height": height, "K": frames["frames"][0]["K"]},
+                 "frames": [{k: f[k] for k in ("file", "K", "cam_from_world")} for f in frames["frames"]],
+                 "unregistered": [], "unit_from_world": frames.get("unit_from_world")}
+        ctx.output("poses.json").write_text(json.dumps(poses, indent=2))
+        np.savez(ctx.output("points.npz"), xyz=np.zeros((0, 3)), rgb=np.zeros((0, 3), np.uint8),
+                 error=np.zeros(0), track_length=np.zeros(0, np.int32))
+        count = len(frames["frames"])
+        return {"registered": count, "total": count, "registered_ratio": 1.0, "points": 0,
+                "poses_given_by": frames["source_kind"]}

@@ -124,3 +124,10 @@ def normalize_scene(camera_centres: np.ndarray, viewing_directions: np.ndarray, 
     centre = look_at + rotation.T @ centre_local
     ground_unit = (ground - centre_local[2]) / radius if ground is not None else None
     return Normalization(centre, up, radius, rotation, ground_unit, int(above.sum()))
+
+
+def given_normalization(unit_from_world: np.ndarray) -> Normalization:
+    """A normalization shipped with the capture (NeuS's scale_mat⁻¹: uniform scale + translation)."""
+    radius = 1.0 / float(np.cbrt(np.linalg.det(unit_from_world[:3, :3])))
+    centre = -radius * unit_from_world[:3, 3]
+    return Normalization(centre, np.array([0.0, 0.0, 1.0]), radius, np.eye(3), None, 0)
