@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 EXAMPLE := out/example-capture
 WORK := out/work
 
-.PHONY: setup run test test-fast bench clean
+.PHONY: setup run test test-fast bench bench-quick clean
 
 setup: $(STAMP)
 
@@ -33,8 +33,15 @@ test: setup
 test-fast: setup
 	$(BIN)/python -m pytest tests -m "not slow"
 
+# The poses benchmark compares against Debian's COLMAP 3.8 CLI; it is skipped where none can be installed.
 bench: setup
+	@command -v colmap >/dev/null 2>&1 || (apt-get install -y -qq colmap >/dev/null 2>&1 || \
+		(apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq colmap >/dev/null 2>&1)) || \
+		echo "colmap CLI not installable here: the COLMAP comparison is skipped"
 	$(BIN)/python benchmarks/run.py
+
+bench-quick: setup
+	$(BIN)/python benchmarks/run.py --quick
 
 clean:
 	rm -rf out capture2mesh-work .pytest_cache

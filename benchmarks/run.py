@@ -1,8 +1,11 @@
 """Benchmarks: `make bench` (or `python benchmarks/run.py [--quick]`).
 
 Writes benchmarks/results/<date>-<host>.json and .md with the machine, the command, the commit and
-the date. Today it measures what exists: rendering the bundled example capture (target: under a
-minute on 2 cores at 60 frames, 320×240), the frames stage on its video, and a fully cached re-run.
+the date. Measures what exists today:
+- rendering the bundled example capture (target: under a minute, 60 frames at 320×240);
+- the pipeline up to `normalize` on it: time, frames posed, pose error against the ground truth;
+- the same on the shared watch photos (real iPhone photos; target: ≥ 90 % posed, < 1 px, < 3 min);
+- Debian's COLMAP 3.8 CLI on the same frames, side by side with our poses stage.
 """
 
 from __future__ import annotations
@@ -18,13 +21,20 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 from rich.console import Console
 
-from capture2mesh.engine.pipeline import load_preset
-from capture2mesh.engine.runner import RunOptions, RunRecord, run_pipeline
-from capture2mesh.synthetic.render import ExampleSpec, render_example
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import colmap_cli  # noqa: E402
+
+from capture2mesh.capture.alignment import rotation_angle_deg, similarity  # noqa: E402
+from capture2mesh.engine.pipeline import load_preset  # noqa: E402
+from capture2mesh.engine.runner import RunOptions, RunRecord, run_pipeline  # noqa: E402
+from capture2mesh.synthetic.render import ExampleSpec, render_example  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+OPENCV = np.diag([1.0, -1.0, -1.0, 1.0])
 
 
 def _commit() -> str:
@@ -35,44 +45,83 @@ def _commit() -> str:
         return "unknown"
 
 
-def _timed(function, *args, **kwargs) -> tuple[float, object]:
+def _pipeline(source: Path, work: Path, overrides: dict | None = None) -> tuple[float, dict]:
+    configured = load_preset("preview").configure(overrides or {})
+    record = RunRecord(source=str(source), preset="preview", overrides=overrides or {})
     start = time.perf_counter()
-    result = function(*args, **kwargs)
-    return time.perf_counter() - start, result
+    outcomes = run_pipeline(configured, work, record, RunOptions(show_progress=False), Console(quiet=True))
+    return time.perf_counter() - start, {o.name: o for o in outcomes}
+
+
+def _pose_error(example: Path, normalized: Path) -> dict:
+    def poses(path: Path) -> dict:
+        data = json.loads(path.read_text())
+        return {Path(f["file_path"]).stem: np.asarray(f["transform_matrix"]) @ OPENCV for f in data["frames"]}
+
+    truth, ours = poses(example / "transforms.json"), poses(normalized / "transforms.json")
+    names = sorted(ours)
+    a, b = np.array([ours[n][:3, 3] for n in names]), np.array([truth[n][:3, 3] for n in names])
+    scale, rotation, translation = similarity(a, b)
+    radius = np.median(np.linalg.norm(b - b.mean(axis=0), axis=1))
+    error = np.linalg.norm(scale * a @ rotation.T + translation - b, axis=1) / radius
+    angles = [rotation_angle_deg(rotation @ ours[n][:3, :3], truth[n][:3, :3]) for n in names]
+    return {"centre_error_max_pct_of_orbit": round(100 * float(error.max()), 3),
+            "rotation_error_max_deg": round(max(angles), 3)}
+
+
+def _poses_row(label: str, seconds: float, outcomes: dict, colmap: dict | None) -> dict:
+    poses = outcomes["poses"].manifest
+    figures = poses["figures"]
+    row = {"benchmark": label, "seconds": round(seconds, 2),
+           "registered": f"{figures['registered']}/{figures['total']}",
+           "reprojection_px": figures.get("mean_reprojection_error_px"),
+           "poses_stage_s": poses["duration_s"], "matching": figures.get("matching")}
+    if colmap is not None:
+        row["colmap_3.8_cli"] = f"{colmap['registered']}/{figures['total']} in {colmap['seconds']} s"
+    return row
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="A smaller example, in seconds.")
+    parser.add_argument("--quick", action="store_true", help="A smaller example, no real photos, no COLMAP CLI.")
     args = parser.parse_args()
-    spec = ExampleSpec(frames=20, width=160, height=120) if args.quick else ExampleSpec()
+    spec = ExampleSpec(frames=30, width=240, height=180) if args.quick else ExampleSpec()
     rows = []
     with tempfile.TemporaryDirectory() as folder:
         tmp = Path(folder)
-        seconds, _ = _timed(render_example, tmp / "example", spec)
-        rows.append({"benchmark": "example render", "frames": spec.frames,
-                     "size": f"{spec.width}x{spec.height}", "seconds": round(seconds, 2),
-                     "target": "< 60 s (60 frames, 320x240)"})
-        configured = load_preset("preview").configure({"frames": {"min_frames": "10"}})
-        for label in ("frames stage (cold)", "cached re-run"):
-            record = RunRecord(source=str(tmp / "example" / "video.mp4"), preset="preview", overrides={})
-            seconds, outcomes = _timed(run_pipeline, configured, tmp / "work", record,
-                                       RunOptions(show_progress=False), Console(quiet=True))
-            rows.append({"benchmark": label, "seconds": round(seconds, 2),
-                         "states": [o.state for o in outcomes],
-                         "kept": outcomes[0].manifest["figures"]["kept"]})
+        start = time.perf_counter()
+        render_example(tmp / "example", spec)
+        rows.append({"benchmark": "example render", "seconds": round(time.perf_counter() - start, 2),
+                     "frames": spec.frames, "size": f"{spec.width}x{spec.height}", "target": "< 60 s"})
+        seconds, outcomes = _pipeline(tmp / "example" / "video.mp4", tmp / "work-example")
+        frames_dir = outcomes["frames"].folder / "images"
+        colmap = None if args.quick or not colmap_cli.available() else \
+            colmap_cli.run_colmap(frames_dir, tmp / "colmap-example", exhaustive=False)
+        row = _poses_row("example → normalize", seconds, outcomes, colmap)
+        row.update(_pose_error(tmp / "example", outcomes["normalize"].folder))
+        rows.append(row)
+        seconds, cached = _pipeline(tmp / "example" / "video.mp4", tmp / "work-example")
+        rows.append({"benchmark": "example, cached re-run", "seconds": round(seconds, 3),
+                     "states": sorted({o.state for o in cached.values()})})
+        watch = SHARED / "watch_photos"
+        if not args.quick and watch.exists():
+            seconds, outcomes = _pipeline(watch, tmp / "work-watch")
+            colmap = colmap_cli.run_colmap(outcomes["frames"].folder / "images", tmp / "colmap-watch",
+                                           exhaustive=True) if colmap_cli.available() else None
+            rows.append(_poses_row("watch photos → normalize", seconds, outcomes, colmap)
+                        | {"target": "≥ 90 % posed, < 1 px, < 180 s"})
     result = {
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "host": socket.gethostname(),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.platform()}",
         "python": platform.python_version(),
         "commit": _commit(),
-        "command": " ".join([Path(sys.executable).name, *sys.argv]),
+        "command": " ".join(["python", *sys.argv]),
         "rows": rows,
     }
     RESULTS.mkdir(parents=True, exist_ok=True)
     stem = f"{time.strftime('%Y-%m-%d')}-{socket.gethostname()}{'-quick' if args.quick else ''}"
-    (RESULTS / f"{stem}.json").write_text(json.dumps(result, indent=2) + "\n")
+    (RESULTS / f"{stem}.json").write_text(json.dumps(result, indent=2, default=str) + "\n")
     lines = [f"# Benchmarks {result['date']}", "", f"- machine: {result['machine']}",
              f"- commit: {result['commit']}", f"- command: `{result['command']}`", "",
              "| benchmark | seconds | details |", "|---|---|---|"]

@@ -58,7 +58,10 @@ def _loop_closure_pairs(names: list[str], count: int) -> list[tuple[str, str]]:
 
 def reconstruct(images: Path, names: list[str], work: Path, options: SfmOptions,
                 on_registered: Callable[[int], None] | None = None) -> SfmResult:
-    """Run SfM on `names` (files in `images`) and return the largest model."""
+    """Run SfM on `names` (files in `images`) and return the largest model.
+
+    SIFT runs on the GPU when a CUDA build of pycolmap (pycolmap-cuda12) is installed, else the CPU.
+    """
     work.mkdir(parents=True, exist_ok=True)
     database = work / "database.db"
     database.unlink(missing_ok=True)
@@ -73,7 +76,7 @@ def reconstruct(images: Path, names: list[str], work: Path, options: SfmOptions,
     extraction.sift.domain_size_pooling = options.domain_size_pooling
     pycolmap.extract_features(database, images, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
                               reader_options=reader, extraction_options=extraction,
-                              device=pycolmap.Device.cpu)
+                              device=pycolmap.Device.auto)
     timings["extract_s"] = time.perf_counter() - start
 
     matching = pycolmap.FeatureMatchingOptions()
@@ -81,7 +84,7 @@ def reconstruct(images: Path, names: list[str], work: Path, options: SfmOptions,
     start = time.perf_counter()
     exhaustive = not options.ordered and len(names) < options.exhaustive_below
     if exhaustive:
-        pycolmap.match_exhaustive(database, matching_options=matching, device=pycolmap.Device.cpu)
+        pycolmap.match_exhaustive(database, matching_options=matching, device=pycolmap.Device.auto)
     else:
         _match_sequential_with_loop(database, names, work, matching, options)
     timings["match_s"] = time.perf_counter() - start
@@ -91,7 +94,7 @@ def reconstruct(images: Path, names: list[str], work: Path, options: SfmOptions,
             _largest(models) < options.retry_below * len(names):
         # The order did not hold (frames jump around): match every pair too and map again.
         start = time.perf_counter()
-        pycolmap.match_exhaustive(database, matching_options=matching, device=pycolmap.Device.cpu)
+        pycolmap.match_exhaustive(database, matching_options=matching, device=pycolmap.Device.auto)
         timings["match_retry_s"] = time.perf_counter() - start
         models = _map(database, images, work / "sparse_retry", options, on_registered, timings)
         strategy = "sequential+loop, then exhaustive"
@@ -112,7 +115,7 @@ def _match_sequential_with_loop(database: Path, names: list[str], work: Path,
     pairing = pycolmap.SequentialPairingOptions()
     pairing.overlap = options.overlap
     pycolmap.match_sequential(database, matching_options=matching, pairing_options=pairing,
-                              device=pycolmap.Device.cpu)
+                              device=pycolmap.Device.auto)
     pairs = _loop_closure_pairs(names, options.loop_pairs)
     if pairs:
         pair_file = work / "loop_pairs.txt"
@@ -120,7 +123,7 @@ def _match_sequential_with_loop(database: Path, names: list[str], work: Path,
         imported = pycolmap.ImportedPairingOptions()
         imported.match_list_path = str(pair_file)
         pycolmap.match_image_pairs(database, matching_options=matching, pairing_options=imported,
-                                   device=pycolmap.Device.cpu)
+                                   device=pycolmap.Device.auto)
 
 
 def _map(database: Path, images: Path, out: Path, options: SfmOptions,
