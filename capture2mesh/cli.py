@@ -71,7 +71,7 @@ def _guarded(command: Callable[..., None]) -> Callable[..., None]:
         try:
             command(ctx, *args, **kwargs)
         except UserFacingError as error:
-            errors.print(f"[bold red]error[/bold red] {error.paragraph()}", highlight=False)
+            errors.print(f"[bold red]error[/bold red] {error.paragraph()}", highlight=False, soft_wrap=True)
             raise typer.Exit(error.exit_code)
         except KeyboardInterrupt:
             errors.print("[bold yellow]interrupted[/bold yellow] Finished stages are kept; "
@@ -283,6 +283,45 @@ def example(
         shutil.rmtree(out_dir)
     temporary.rename(out_dir)
     session.console.print(f"[bold green]wrote[/bold green] {out_dir / 'video.mp4'} and its ground truth")
+
+
+@app.command("eval")
+@_guarded
+def evaluate_mesh(
+    ctx: typer.Context,
+    mesh: Path = typer.Argument(..., help="The mesh to grade (PLY/OBJ/GLB); use the raw mesh for unmasked CD."),
+    gt: Path = typer.Option(..., "--gt", help="Ground truth: a mesh or a point cloud (PLY)."),
+    cameras: Optional[Path] = typer.Option(None, "--cameras", help="cameras_sphere.npz or a NeuS/DTU folder: enables masked CD and Noise%."),
+    masks: Optional[Path] = typer.Option(None, "--masks", help="Mask folder, one per camera in name order [default: the folder's mask/]."),
+    space: str = typer.Option("unit", "--space", help="With --cameras: 'unit' (mesh in the normalized sphere, moved to world units by scale_mat, DTU layout) or 'world'."),
+    downsample: float = typer.Option(0.2, "--downsample", help="Sampling spacing (DTU: 0.2 mm; for unit-sphere scenes about 0.002)."),
+    max_dist: float = typer.Option(20.0, "--max-dist", help="Distances beyond this are dropped, not clamped (DTU: 20 mm; unit scenes about 0.2)."),
+    tau: float = typer.Option(1.0, "--tau", help="F-score threshold, in the same units."),
+    dilation: int = typer.Option(12, "--dilation", help="Mask dilation in pixels before culling."),
+    as_json: bool = typer.Option(False, "--json", help="Print machine-readable JSON."),
+) -> None:
+    """Grade a mesh with the paper's metrics: Chamfer (DTU protocol), F-score, masked CD, Noise%."""
+    from capture2mesh.evaluation.evaluate import evaluate
+
+    session: Session = ctx.obj
+    for path, what in ((mesh, "mesh"), (gt, "ground truth")):
+        if not path.exists():
+            raise InputError(f"The {what} {path} does not exist.", "Check the path.")
+    if space not in ("unit", "world"):
+        raise InputError(f"Bad --space '{space}'.", "Use 'unit' or 'world'.")
+    report = evaluate(mesh, gt, cameras, masks, space, downsample, max_dist, tau, dilation)
+    if as_json:
+        typer.echo(json.dumps(report, indent=2))
+        return
+    table = Table(title=f"{mesh.name} vs {gt.name}")
+    for column in ("metric", "unmasked", "masked"):
+        table.add_column(column)
+    for key in ("accuracy", "completeness", "overall", "precision", "recall", "fscore"):
+        masked = report.get("masked") or {}
+        table.add_row(key, f"{report['unmasked'][key]:.4f}", f"{masked[key]:.4f}" if key in masked else "")
+    if "noise_percent" in report:
+        table.add_row("Noise% (faces / area)", f"{report['noise_percent']:.2f} / {report['noise_percent_area']:.2f}", "")
+    session.console.print(table)
 
 
 class _frame_progress:

@@ -1,0 +1,101 @@
+"""Metrics of the Hi-NeuS paper (Sec. 4, "Evaluation criteria") and the DTU protocol.
+
+- Chamfer distance: sample the prediction's surface densely, thin it to a spacing, then accuracy =
+  mean nearest distance prediction → GT, completeness = GT → prediction, both ignoring (dropping,
+  not clamping) distances beyond `max_dist`; overall = the mean of the two.
+- Visual-hull culling: project every vertex into every view and sample the (dilated) mask; a vertex
+  outside an image counts as inside for that view; keep vertices inside in all views and faces whose
+  three vertices are kept. Noise% = 100 × culled faces / all faces (also area-weighted).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+
+@dataclass
+class ChamferResult:
+    accuracy: float
+    completeness: float
+    overall: float
+    precision: float
+    recall: float
+    fscore: float
+    tau: float
+    accuracy_histogram: list[int]
+    completeness_histogram: list[int]
+    histogram_edges: list[float]
+
+
+def sample_surface(mesh: trimesh.Trimesh, spacing: float, seed: int = 0) -> np.ndarray:
+    """Points on the surface about `spacing` apart: dense random samples thinned on a voxel grid."""
+    count = int(np.ceil(4.0 * mesh.area / spacing ** 2))
+    points, _ = trimesh.sample.sample_surface(mesh, max(count, 1), seed=seed)
+    return thin(points, spacing)
+
+
+def thin(points: np.ndarray, spacing: float) -> np.ndarray:
+    """Keep one point per cubic cell of side `spacing` (a documented stand-in for DTU's radius thinning)."""
+    cells = np.floor(points / spacing).astype(np.int64)
+    _, first = np.unique(cells, axis=0, return_index=True)
+    return points[np.sort(first)]
+
+
+def chamfer(predicted: np.ndarray, truth: np.ndarray, max_dist: float, tau: float,
+            bins: int = 20) -> ChamferResult:
+    """Chamfer distance and F-score between two point sets (see the module docstring)."""
+    to_truth = cKDTree(truth).query(predicted, workers=-1)[0]
+    to_predicted = cKDTree(predicted).query(truth, workers=-1)[0]
+    kept_acc, kept_comp = to_truth[to_truth < max_dist], to_predicted[to_predicted < max_dist]
+    accuracy = float(kept_acc.mean()) if len(kept_acc) else float("nan")
+    completeness = float(kept_comp.mean()) if len(kept_comp) else float("nan")
+    precision = float((to_truth < tau).mean())
+    recall = float((to_predicted < tau).mean())
+    fscore = 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
+    edges = np.linspace(0.0, max_dist, bins + 1)
+    return ChamferResult(
+        accuracy, completeness, (accuracy + completeness) / 2, precision, recall, fscore, tau,
+        np.histogram(to_truth, edges)[0].tolist(), np.histogram(to_predicted, edges)[0].tolist(),
+        edges.tolist(),
+    )
+
+
+@dataclass
+class CullResult:
+    kept: trimesh.Trimesh
+    noise_percent: float
+    noise_percent_area: float
+    faces: int
+    culled_faces: int
+
+
+def cull_by_visual_hull(mesh: trimesh.Trimesh, projections: list[np.ndarray], masks: list[np.ndarray],
+                        dilation_px: int = 12) -> CullResult:
+    """Remove what lies outside the masks' visual hull; `projections` are 3×4 (or 4×4) matrices
+    mapping the mesh's coordinates to pixels."""
+    vertices = np.column_stack([mesh.vertices, np.ones(len(mesh.vertices))])
+    inside = np.ones(len(vertices), bool)
+    kernel = np.ones((2 * dilation_px + 1, 2 * dilation_px + 1), np.uint8)
+    for P, mask in zip(projections, masks):
+        grown = cv2.dilate(mask.astype(np.uint8), kernel) > 0 if dilation_px else mask.astype(bool)
+        uvw = vertices @ np.asarray(P)[:3].T
+        in_front = uvw[:, 2] > 1e-9
+        uv = np.full((len(vertices), 2), -1, np.int64)
+        uv[in_front] = np.floor(uvw[in_front, :2] / uvw[in_front, 2:3]).astype(np.int64)
+        h, w = grown.shape
+        visible = in_front & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+        hit = np.ones(len(vertices), bool)  # outside the image: counts as inside for this view
+        hit[visible] = grown[uv[visible, 1], uv[visible, 0]]
+        inside &= hit
+    keep_faces = inside[mesh.faces].all(axis=1)
+    kept = mesh.submesh([np.flatnonzero(keep_faces)], append=True) if keep_faces.any() else trimesh.Trimesh()
+    areas = mesh.area_faces
+    total_area = float(areas.sum()) or 1.0
+    culled = int((~keep_faces).sum())
+    return CullResult(kept, 100.0 * culled / max(len(mesh.faces), 1),
+                      100.0 * float(areas[~keep_faces].sum()) / total_area, int(len(mesh.faces)), culled)

@@ -1,0 +1,86 @@
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import trimesh
+from typer.testing import CliRunner
+
+from capture2mesh.cli import app
+from capture2mesh.evaluation.metrics import chamfer, cull_by_visual_hull, sample_surface
+
+runner = CliRunner()
+
+
+def sphere(radius: float, centre=(0.0, 0.0, 0.0)) -> trimesh.Trimesh:
+    mesh = trimesh.creation.icosphere(subdivisions=5, radius=radius)
+    mesh.apply_translation(centre)
+    return mesh
+
+
+def test_concentric_spheres_give_their_gap():
+    gap = 0.05
+    inner, outer = sample_surface(sphere(1.0), 0.01), sample_surface(sphere(1.0 + gap), 0.01)
+    result = chamfer(inner, outer, max_dist=1.0, tau=0.5 * gap)
+    assert abs(result.accuracy - gap) < 0.003 and abs(result.completeness - gap) < 0.003
+    assert abs(result.overall - gap) < 0.003
+    assert result.fscore == 0.0  # every distance is above tau
+    assert chamfer(inner, inner, max_dist=1.0, tau=0.01).overall == 0.0
+
+
+def test_floaters_beyond_max_dist_leave_cd_alone_but_raise_noise():
+    obj = sphere(1.0)
+    floater = sphere(0.2, centre=(2.2, 0.0, 0.0))  # in the images, outside the hull
+    noisy = trimesh.util.concatenate([obj, floater])
+    truth = sample_surface(obj, 0.02, seed=1)
+    clean_points = sample_surface(obj, 0.02)
+    noisy_points = np.vstack([clean_points, sample_surface(floater, 0.02)])
+    clean_cd = chamfer(clean_points, truth, max_dist=0.8, tau=0.05).overall
+    noisy_cd = chamfer(noisy_points, truth, max_dist=0.8, tau=0.05).overall
+    assert 0 < clean_cd == noisy_cd  # the floater's distances (> max_dist) are dropped
+
+    projections, masks = _orthographic_views(hull_radius=1.3)
+    assert cull_by_visual_hull(obj, projections, masks, dilation_px=0).noise_percent == 0.0
+    result = cull_by_visual_hull(noisy, projections, masks, dilation_px=0)
+    assert result.culled_faces == len(floater.faces)
+    assert abs(result.noise_percent - 100 * len(floater.faces) / len(noisy.faces)) < 1e-9
+
+
+def _orthographic_views(hull_radius: float, size: int = 200, extent: float = 3.0):
+    """Three axis-aligned 'cameras' (affine projections) whose masks are discs of `hull_radius`."""
+    scale = size / (2 * extent)
+    projections = []
+    for a, b in ((0, 1), (1, 2), (0, 2)):
+        P = np.zeros((3, 4))
+        P[0, a] = P[1, b] = scale
+        P[0, 3] = P[1, 3] = size / 2
+        P[2, 3] = 1.0  # w = 1: an affine camera
+        projections.append(P)
+    yy, xx = np.mgrid[:size, :size]
+    disc = (xx + 0.5 - size / 2) ** 2 + (yy + 0.5 - size / 2) ** 2 < (hull_radius * scale) ** 2
+    return projections, [disc] * 3
+
+
+def test_culling_removes_exactly_the_faces_outside_the_hull():
+    inside, outside = sphere(0.5), sphere(0.3, centre=(2.0, 2.0, 0.0))
+    straddling = sphere(0.3, centre=(1.1, 0.0, 0.0))  # partly out of the r = 1.3 hull
+    mesh = trimesh.util.concatenate([inside, outside, straddling])
+    projections, masks = _orthographic_views(hull_radius=1.3)
+    result = cull_by_visual_hull(mesh, projections, masks, dilation_px=0)
+    centres_kept = result.kept.vertices
+    assert np.linalg.norm(centres_kept, axis=1).max() < 1.3 + 0.02
+    out_faces = len(outside.faces)
+    assert out_faces < result.culled_faces < out_faces + len(straddling.faces)
+
+
+def test_eval_command_reports_both_cd_and_noise(tmp_path):
+    truth, predicted = tmp_path / "gt.ply", tmp_path / "mesh.ply"
+    sphere(1.0).export(truth)
+    sphere(1.02).export(predicted)
+    result = runner.invoke(app, ["eval", str(predicted), "--gt", str(truth), "--downsample", "0.01",
+                                 "--max-dist", "0.5", "--tau", "0.05", "--json"])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.output)
+    assert abs(report["unmasked"]["overall"] - 0.02) < 0.003 and report["unmasked"]["fscore"] > 0.99
+    missing = runner.invoke(app, ["eval", str(tmp_path / "nope.ply"), "--gt", str(truth)])
+    assert missing.exit_code == 2 and "does not exist" in missing.output
