@@ -1,0 +1,1 @@
+"""From an SDF to a clean, coloured, exportable mesh: extraction, cleanup, export."""

@@ -1,0 +1,84 @@
+"""Mask-free cleanup: keep the object the capture orbits, drop ground, floaters and background
+shell; repair; decimate to a face budget keeping vertex colours."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+DETAIL_BUDGETS = {"xr": 10_000, "preview": 25_000, "reduced": 50_000, "medium": 100_000, "full": 250_000}
+"""Face budgets of the detail presets (Apple Object Capture's levels; headsets want ≤ 10k–50k)."""
+
+
+@dataclass
+class IsolationStats:
+    components: int
+    kept_components: int
+    ground_faces_removed: int
+    faces_removed: int
+
+
+def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_radius: float = 0.5,
+                   shell_radius: float = 0.97, ground_band: float = 0.02,
+                   min_fraction: float = 0.01) -> tuple[trimesh.Trimesh, IsolationStats]:
+    """In unit-sphere coordinates (z up): the components near the centre, above the ground.
+
+    - faces with all vertices within `ground_band` of the ground plane (or below it) go;
+    - components reaching past `shell_radius` (the background shell) go;
+    - of the rest, a component is kept when it comes within `centre_radius` of the centre and has at
+      least `min_fraction` of the largest such component's faces (floaters are small or far).
+    """
+    faces_before = len(mesh.faces)
+    ground_removed = 0
+    if ground_height is not None:
+        low = mesh.vertices[:, 2] < ground_height + ground_band
+        on_ground = low[mesh.faces].all(axis=1)
+        ground_removed = int(on_ground.sum())
+        mesh = mesh.submesh([np.flatnonzero(~on_ground)], append=True) if (~on_ground).any() else trimesh.Trimesh()
+    parts = mesh.split(only_watertight=False) if len(mesh.faces) else []
+    candidates = []
+    for part in parts:
+        radius = np.linalg.norm(part.vertices, axis=1)
+        if radius.max() > shell_radius or radius.min() > centre_radius:
+            continue
+        candidates.append(part)
+    if not candidates:
+        return trimesh.Trimesh(), IsolationStats(len(parts), 0, ground_removed, faces_before)
+    largest = max(len(part.faces) for part in candidates)
+    kept = [part for part in candidates if len(part.faces) >= min_fraction * largest]
+    result = trimesh.util.concatenate(kept)
+    return result, IsolationStats(len(parts), len(kept), ground_removed, faces_before - len(result.faces))
+
+
+def transfer_colours(target: trimesh.Trimesh, source: trimesh.Trimesh) -> None:
+    """Give `target` the vertex colours of the nearest `source` vertices (after decimation)."""
+    colours = np.asarray(source.visual.vertex_colors)
+    _, nearest = cKDTree(source.vertices).query(target.vertices, workers=-1)
+    target.visual.vertex_colors = colours[nearest]
+
+
+def repair_and_decimate(mesh: trimesh.Trimesh, target_faces: int, smooth_steps: int = 0) -> trimesh.Trimesh:
+    """pymeshlab: duplicates, unreferenced vertices, non-manifold edges, small holes; optional Taubin
+    smoothing; quadric decimation to `target_faces` (if above it); colours carried over."""
+    import pymeshlab
+
+    meshset = pymeshlab.MeshSet()
+    meshset.add_mesh(pymeshlab.Mesh(vertex_matrix=mesh.vertices, face_matrix=mesh.faces))
+    meshset.meshing_remove_duplicate_vertices()
+    meshset.meshing_remove_duplicate_faces()
+    meshset.meshing_remove_unreferenced_vertices()
+    meshset.meshing_repair_non_manifold_edges()
+    meshset.meshing_close_holes(maxholesize=30)
+    if smooth_steps:
+        meshset.apply_coord_taubin_smoothing(stepsmoothnum=smooth_steps)
+    if meshset.current_mesh().face_number() > target_faces:
+        meshset.meshing_decimation_quadric_edge_collapse(
+            targetfacenum=target_faces, preservenormal=True, preservetopology=True, qualitythr=0.5)
+    current = meshset.current_mesh()
+    result = trimesh.Trimesh(current.vertex_matrix(), current.face_matrix(), process=False)
+    if mesh.visual.kind == "vertex":
+        transfer_colours(result, mesh)
+    return result
