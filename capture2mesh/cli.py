@@ -128,8 +128,8 @@ def _check_out(pipeline_products: dict, out: Optional[Path], preset: str, last_s
         offered = ", ".join(sorted(pipeline_products)) or "none yet"
         raise InputError(
             f"Preset '{preset}' cannot write '{out.suffix or out.name}' files (it ends at stage "
-            f"'{last_stage}'; products: {offered}).",
-            "Leave out --out to run the stages; the artifacts are in the work directory.",
+            f"'{last_stage}'; it writes: {offered}).",
+            "Choose one of those suffixes for --out, or leave --out out: the artifacts are in the work directory.",
         )
 
 

@@ -1,9 +1,13 @@
 """full: sized for one GPU (the default when CUDA is available)."""
 
 from capture2mesh.engine import Pipeline, Step
+from capture2mesh.stages.cleanup import CleanupStage
+from capture2mesh.stages.export import ExportStage
+from capture2mesh.stages.extract import ExtractStage
 from capture2mesh.stages.frames import FramesStage
 from capture2mesh.stages.normalize import NormalizeStage
 from capture2mesh.stages.poses import PosesStage
+from capture2mesh.stages.train import TrainStage
 
 PIPELINE = Pipeline(
     name="full",
@@ -12,5 +16,14 @@ PIPELINE = Pipeline(
         Step(FramesStage, {"target_frames": 150, "max_side": 1600}),
         Step(PosesStage),
         Step(NormalizeStage),
+        Step(TrainStage, {
+            "steps": 20000, "rays_per_step": 4096, "grid_levels": 16, "grid_log2_table": 19,
+            "grid_max_resolution": 2048, "coarse_samples": 64, "fine_samples": 64,
+            "background_samples": 32, "anneal_steps": 5000, "geo_start": 5000, "image_max_side": 1600,
+        }),
+        Step(ExtractStage, {"resolution": 512}),
+        Step(CleanupStage, {"detail": "full"}),
+        Step(ExportStage),
     ),
+    products={".glb": ("export", "model.glb"), ".ply": ("export", "model.ply"), ".obj": ("export", "model.obj")},
 )

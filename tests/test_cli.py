@@ -45,7 +45,7 @@ def test_console_script_is_installed():
     (["run", "{video}", "--set", "frames.bogus=1"], "Unknown parameter 'frames.bogus'"),
     (["run", "{video}", "--set", "frames.target_frames=many"], "must be of type int"),
     (["run", "{video}", "--set", "nonsense"], "STAGE.PARAM=VALUE"),
-    (["run", "{video}", "--out", "x.glb"], "cannot write '.glb'"),
+    (["run", "{video}", "--out", "x.fbx"], "cannot write '.fbx'"),
     (["status", "--work", "{tmp}/nowhere"], "not a capture2mesh work directory"),
     (["stage", "frames", "--work", "{tmp}/nowhere"], "not a capture2mesh work directory"),
 ])
@@ -64,8 +64,9 @@ def test_run_status_json_and_stage_rerun(tiny_example, tmp_path):
     status = runner.invoke(app, ["status", "--work", str(work), "--json"])
     data = json.loads(status.output)
     assert set(data) == {"workdir", "preset", "source", "stages"}
-    assert [row["stage"] for row in data["stages"]] == ["frames", "poses", "normalize"]
-    assert [row["state"] for row in data["stages"]][1:] == ["NOT_RUN", "NOT_RUN"]
+    assert [row["stage"] for row in data["stages"]] == [
+        "frames", "poses", "normalize", "train", "extract", "cleanup", "export"]
+    assert {row["state"] for row in data["stages"][1:]} == {"NOT_RUN"}
     row = data["stages"][0]
     assert {"stage", "version", "key", "state", "duration_s", "folder", "figures"} <= set(row)
     assert row["stage"] == "frames" and row["state"] == "SUCCESS" and len(row["key"]) == 64

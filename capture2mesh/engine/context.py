@@ -35,6 +35,9 @@ class StageContext:
     log: logging.Logger
     console: Console
     source: Path | None = None
+    resume_dir: Path | None = None
+    """Survives an interrupted or failed run of this stage with the same key (checkpoints go here);
+    removed once the stage succeeds."""
     upstream: dict[str, Path] = field(default_factory=dict)
     threads: int = 0
     show_progress: bool = True

@@ -30,6 +30,7 @@ from capture2mesh.errors import InputError, StageFailed, UserFacingError
 
 TMP_PREFIX = ".tmp-"
 FAILED_PREFIX = "failed-"
+RESUME_PREFIX = "resume-"
 KEY_CHARS = 12
 
 
@@ -47,6 +48,10 @@ class StageJob:
     """Key ingredients stored in the manifest (inputs' keys, source digest…)."""
     threads: int = 0
     show_progress: bool = True
+
+
+def resume_dir(job: StageJob) -> Path:
+    return job.final_dir.with_name(f"{RESUME_PREFIX}{job.key[:KEY_CHARS]}")
 
 
 def _timestamp() -> str:
@@ -113,6 +118,7 @@ def _run_body(job: StageJob, out: Path, console: Console) -> dict[str, Any]:
     logger = _stage_logger(job.stage.name, out / LOG)
     ctx = StageContext(
         stage=job.stage.name, out=out, log=logger, console=console, source=job.source,
+        resume_dir=resume_dir(job),
         upstream=job.upstream, threads=job.threads, show_progress=job.show_progress,
     )
     logger.info("stage %s v%s, key %s", job.stage.name, job.stage.version, job.key)
@@ -180,6 +186,7 @@ def run_stage(job: StageJob, console: Console) -> dict[str, Any]:
     """
     stage_dir = job.final_dir.parent
     stage_dir.mkdir(parents=True, exist_ok=True)
+    resume_dir(job).mkdir(exist_ok=True)
     out = stage_dir / f"{TMP_PREFIX}{job.key[:KEY_CHARS]}-{os.getpid()}"
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir()
@@ -229,6 +236,7 @@ def run_stage(job: StageJob, console: Console) -> dict[str, Any]:
     manifest["state"] = SUCCESS
     write_json_atomic(out / MANIFEST, manifest)
     _replace_dir(out, job.final_dir)
+    shutil.rmtree(resume_dir(job), ignore_errors=True)
     return manifest
 
 

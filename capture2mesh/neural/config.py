@@ -1,0 +1,96 @@
+"""Typed configs of the neural library. Every choice the paper leaves open is a field here."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+
+@dataclass(frozen=True)
+class GridConfig:
+    levels: int = 12
+    features: int = 2
+    log2_table: int = 17
+    """Hash-table size per level (2^n entries); coarse levels that fit are indexed densely."""
+    base_resolution: int = 16
+    max_resolution: int = 512
+
+
+@dataclass(frozen=True)
+class FieldConfig:
+    backbone: Literal["ngp", "neus"] = "ngp"
+    """ngp: grid encoding + small MLPs (fast; default). neus: 8×256 MLP on a positional encoding."""
+    hidden: int = 64
+    sdf_layers: int = 1
+    color_layers: int = 2
+    geo_features: int = 15
+    init_radius: float = 0.5
+    """The SDF starts as a sphere of this radius (geometric initialisation)."""
+    frequencies: int = 6
+    """Positional-encoding frequencies of the neus backbone (NeuS: 6)."""
+    view_frequencies: int = 4
+    background_hidden: int = 64
+    grid: GridConfig = field(default_factory=GridConfig)
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    coarse_samples: int = 32
+    """Stratified samples per ray, evaluated without gradients to place the fine ones."""
+    fine_samples: int = 24
+    """Samples per ray drawn from the coarse NeuS weights; rendered with gradients, with the coarse ones."""
+    background_samples: int = 12
+    """NeRF++ inverted-sphere samples per ray for what lies outside the unit sphere."""
+    upsample_inv_s: float = 64.0
+    """Sharpness used to place the fine samples (NeuS up-sampling's first round)."""
+    anneal_steps: int = 1000
+    """Cos-anneal length: early on, samples see the surface from both sides (NeuS)."""
+
+
+@dataclass(frozen=True)
+class HiNeusConfig:
+    enabled: bool = True
+    resolution: int = 64
+    """Grid-buffer resolution over [−1, 1]³ (paper: 32 / 64 / 128)."""
+    refresh_every: int = 20
+    """Steps (≈ views) accumulated before the buffer is refreshed (eq. 6)."""
+    contrast: float = 1.0
+    """δ of the contrast w' = max(w + δ(w − mean w), 0) (suppl.)."""
+    points: int = 1024
+    """|x_q| = |x_t| per step."""
+    start_step: int = 300
+    """L_geo switches on after the cos-anneal warm-up has shaped a first surface."""
+    w_geo: float = 0.01
+    w_surf: float = 0.1
+    w_global: float = 0.1
+    detach_pull_gradient: bool = False
+    """Detach ∇f in the pulling step x_q = x − f ∇f/|∇f| (eq. 4); False lets both terms learn."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    steps: int = 1500
+    rays_per_step: int = 512
+    learning_rate: float = 0.01
+    variance_learning_rate: float = 0.001
+    warmup_steps: int = 100
+    w_eikonal: float = 0.1
+    seed: int = 0
+    image_max_side: int = 320
+    holdout_every: int = 8
+    """Every n-th frame is held out for PSNR, never trained on."""
+    psnr_max_side: int = 80
+    """Held-out views are rendered at this size for PSNR (full renders cost minutes on a CPU)."""
+    checkpoint_every: int = 250
+    log_every: int = 25
+    model: FieldConfig = field(default_factory=FieldConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    hi_neus: HiNeusConfig = field(default_factory=HiNeusConfig)
+
+
+def config_from_dict(data: dict) -> TrainConfig:
+    """Rebuild a TrainConfig from its asdict() form (as the train stage writes it)."""
+    model = dict(data["model"])
+    model["grid"] = GridConfig(**model["grid"])
+    return TrainConfig(**{**data, "model": FieldConfig(**model), "render": RenderConfig(**data["render"]),
+                          "hi_neus": HiNeusConfig(**data["hi_neus"])})

@@ -1,0 +1,112 @@
+"""The fields: SDF f(x) with a geometry feature, colour g(x, d, n, feature), variance, background."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from capture2mesh.neural.config import FieldConfig
+from capture2mesh.neural.encodings import FrequencyEncoding, GridEncoding
+
+
+def mlp(inputs: int, hidden: int, layers: int, outputs: int) -> nn.Sequential:
+    modules: list[nn.Module] = []
+    width = inputs
+    for _ in range(layers):
+        modules += [nn.Linear(width, hidden), nn.Softplus(beta=100)]
+        width = hidden
+    modules.append(nn.Linear(width, outputs))
+    return nn.Sequential(*modules)
+
+
+class SDFField(nn.Module):
+    """f(x) = |x| − r₀ + MLP(encoding(x)): starts as a sphere (geometric initialisation) and learns
+    the residual; returns the signed distance and a feature vector for the colour network."""
+
+    def __init__(self, config: FieldConfig):
+        super().__init__()
+        self.config = config
+        if config.backbone == "ngp":
+            self.encoding: nn.Module = GridEncoding(config.grid)
+            inputs, hidden, layers = 3 + self.encoding.output_dim, config.hidden, config.sdf_layers
+        else:  # NeuS: 8×256 on a 6-frequency positional encoding
+            self.encoding = FrequencyEncoding(config.frequencies)
+            inputs, hidden, layers = self.encoding.output_dim, 256, 8
+        self.net = mlp(inputs, hidden, layers, 1 + config.geo_features)
+        with torch.no_grad():  # a small residual at start: the sphere dominates
+            self.net[-1].weight.mul_(0.01)
+            self.net[-1].bias.zero_()
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.config.backbone == "ngp":
+            encoded = torch.cat([x, self.encoding(((x + 1) / 2).clamp(0, 1 - 1e-6))], dim=-1)
+        else:
+            encoded = self.encoding(x)
+        out = self.net(encoded)
+        sdf = out[:, 0] + x.norm(dim=-1) - self.config.init_radius
+        return sdf, out[:, 1:]
+
+    def sdf(self, x: torch.Tensor) -> torch.Tensor:
+        return self.forward(x)[0]
+
+    def with_gradient(self, x: torch.Tensor, create_graph: bool = True) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """SDF, feature and ∇f (autograd; `create_graph` keeps it differentiable for the eikonal)."""
+        with torch.enable_grad():
+            x = x if x.requires_grad else x.detach().requires_grad_(True)
+            sdf, feature = self.forward(x)
+            gradient = torch.autograd.grad(sdf.sum(), x, create_graph=create_graph)[0]
+        return sdf, feature, gradient
+
+
+class ColorField(nn.Module):
+    """g(x, d, n, feature) → linear RGB in [0, 1] (IDR/NeuS colour network, small for speed)."""
+
+    def __init__(self, config: FieldConfig):
+        super().__init__()
+        self.view_encoding = FrequencyEncoding(config.view_frequencies)
+        inputs = 3 + self.view_encoding.output_dim + 3 + config.geo_features
+        self.net = mlp(inputs, config.hidden, config.color_layers, 3)
+
+    def forward(self, x, directions, normals, features) -> torch.Tensor:
+        return torch.sigmoid(self.net(torch.cat([x, self.view_encoding(directions), normals, features], -1)))
+
+
+class Variance(nn.Module):
+    """inv_s = exp(10 v), v initialised at 0.3 (inv_s ≈ 20), as NeuS."""
+
+    def __init__(self, initial: float = 0.3):
+        super().__init__()
+        self.v = nn.Parameter(torch.tensor(initial))
+
+    def inv_s(self) -> torch.Tensor:
+        return torch.exp(10.0 * self.v).clamp(1e-6, 1e6)
+
+
+class BackgroundField(nn.Module):
+    """NeRF++ outside the unit sphere: a point x is encoded as (x/|x|, 1/|x|); → density, colour."""
+
+    def __init__(self, config: FieldConfig):
+        super().__init__()
+        self.position_encoding = FrequencyEncoding(6)
+        self.view_encoding = FrequencyEncoding(config.view_frequencies)
+        inputs = 4 + (self.position_encoding.output_dim - 3) + self.view_encoding.output_dim
+        self.net = mlp(inputs, config.background_hidden, 2, 4)
+
+    def forward(self, x: torch.Tensor, directions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        radius = x.norm(dim=-1, keepdim=True).clamp_min(1.0)
+        on_sphere = x / radius
+        encoded = torch.cat([on_sphere, 1.0 / radius, self.position_encoding(on_sphere)[:, 3:],
+                             self.view_encoding(directions)], dim=-1)
+        out = self.net(encoded)
+        return nn.functional.softplus(out[:, 0]), torch.sigmoid(out[:, 1:])
+
+
+class Fields(nn.Module):
+    """Everything that is optimized, in one module (one state dict, one device move)."""
+
+    def __init__(self, config: FieldConfig):
+        super().__init__()
+        self.sdf = SDFField(config)
+        self.color = ColorField(config)
+        self.variance = Variance()
+        self.background = BackgroundField(config)

@@ -1,0 +1,110 @@
+"""Hi-NeuS global geometric refinement (Sec. 3.3): a grid buffer of multi-view rendering weights,
+targets resampled from it, pulled surface points, and L_geo = L_cd + w_surf L_surf + w_global L_global.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from capture2mesh.neural.config import HiNeusConfig
+from capture2mesh.neural.fields import SDFField
+
+
+@dataclass
+class BufferState:
+    """A refreshed buffer: per-cell mean weight w_t and mean SDF f(x_t) over ray hits (eq. 6)."""
+
+    weights: torch.Tensor  # R³
+    sdf: torch.Tensor  # R³
+    valid: torch.Tensor  # R³ bool: cells some ray sample fell in
+
+
+def cell_index(points: torch.Tensor, resolution: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Flat index of each point's cell in the R³ grid over [−1, 1]³, and whether it is inside."""
+    inside = (points.abs() < 1.0).all(-1)
+    cell = ((points.clamp(-1 + 1e-6, 1 - 1e-6) + 1) / 2 * resolution).long()
+    return cell[:, 0] + resolution * (cell[:, 1] + resolution * cell[:, 2]), inside
+
+
+class GridBuffer:
+    """Accumulates Σ w, Σ f and hit counts per cell of [−1, 1]³ with index_add_."""
+
+    def __init__(self, resolution: int, device: torch.device):
+        self.resolution = resolution
+        cells = resolution ** 3
+        self.weight_sum = torch.zeros(cells, device=device)
+        self.sdf_sum = torch.zeros(cells, device=device)
+        self.hits = torch.zeros(cells, device=device)
+
+    @torch.no_grad()
+    def record(self, points: torch.Tensor, weights: torch.Tensor, sdf: torch.Tensor) -> None:
+        index, inside = cell_index(points.reshape(-1, 3), self.resolution)
+        index = index[inside]
+        self.weight_sum.index_add_(0, index, weights.reshape(-1)[inside].float())
+        self.sdf_sum.index_add_(0, index, sdf.reshape(-1)[inside].float())
+        self.hits.index_add_(0, index, torch.ones_like(index, dtype=self.hits.dtype))
+
+    def refresh(self) -> BufferState:
+        """The averages so far (w_t = Σ w_i / n_i, f(x_t) = Σ f(x_i) / n_i), then start anew."""
+        valid = self.hits > 0
+        count = self.hits.clamp_min(1)
+        state = BufferState(self.weight_sum / count, self.sdf_sum / count, valid)
+        for tensor in (self.weight_sum, self.sdf_sum, self.hits):
+            tensor.zero_()
+        return state
+
+
+def contrast(weights: torch.Tensor, valid: torch.Tensor, delta: float) -> torch.Tensor:
+    """w' = max(w + δ (w − mean w), 0) over the valid cells (suppl.): sharpens the pseudo-surface."""
+    mean = weights[valid].mean() if valid.any() else weights.new_tensor(0.0)
+    return torch.where(valid, (weights + delta * (weights - mean)).clamp_min(0.0), torch.zeros_like(weights))
+
+
+def resample_targets(state: BufferState, resolution: int, count: int, delta: float,
+                     generator: torch.Generator | None) -> torch.Tensor | None:
+    """x_t ~ P(x | w_{t−1}): cells drawn by contrasted weight, a uniform point inside each."""
+    weights = contrast(state.weights, state.valid, delta)
+    if weights.sum() <= 0:
+        return None
+    cells = torch.multinomial(weights, count, replacement=True, generator=generator)
+    r = resolution
+    ijk = torch.stack([cells % r, (cells // r) % r, cells // (r * r)], -1).float()
+    jitter = torch.rand(count, 3, device=weights.device, generator=generator)
+    return (ijk + jitter) / r * 2 - 1
+
+
+def pull(points: torch.Tensor, sdf: torch.Tensor, gradients: torch.Tensor, detach_gradient: bool) -> torch.Tensor:
+    """Eq. 4: x_q = x − f(x) ∇f/|∇f| (differentiable in f, and in ∇f unless detached)."""
+    if detach_gradient:
+        gradients = gradients.detach()
+    direction = gradients / gradients.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    return points - sdf[:, None] * direction
+
+
+def nearest(a: torch.Tensor, b: torch.Tensor, chunk: int = 4096) -> torch.Tensor:
+    """For each point of a, the squared distance to its nearest point of b (chunked)."""
+    return torch.cat([torch.cdist(part, b).min(dim=1).values ** 2 for part in a.split(chunk)])
+
+
+def geometric_loss(field: SDFField, queries: torch.Tensor, sdf: torch.Tensor, gradients: torch.Tensor,
+                   targets: torch.Tensor, state: BufferState, resolution: int,
+                   config: HiNeusConfig) -> tuple[torch.Tensor, dict[str, float]]:
+    """L_geo (eq. 10) for pulled points of `queries` against the resampled targets."""
+    pulled = pull(queries, sdf, gradients, config.detach_pull_gradient)
+    to_targets = nearest(pulled, targets)
+    loss_cd = 0.5 * (to_targets.mean() + nearest(targets, pulled).mean())  # eq. 7, squared distances
+    index, inside = cell_index(pulled, resolution)
+    keep = inside & state.valid[index]  # x_q': inside the cube, in cells some ray sample reached
+    if keep.any():
+        kept = pulled[keep]
+        loss_surf = field.sdf(kept).abs().mean()  # eq. 9: surface points should have f = 0
+        buffered = state.sdf[index[keep]].abs()  # eq. 8: |f(x_q')| read from the buffer
+        loss_global = (buffered - to_targets[keep].sqrt()).abs().mean()
+    else:
+        loss_surf = loss_global = pulled.new_tensor(0.0)
+    loss = loss_cd + config.w_surf * loss_surf + config.w_global * loss_global
+    return loss, {"cd": loss_cd.item(), "surf": loss_surf.item(), "global": loss_global.item(),
+                  "valid_fraction": keep.float().mean().item()}
+

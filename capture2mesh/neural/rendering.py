@@ -1,0 +1,109 @@
+"""SDF volume rendering (NeuS): sample placement, opacity from the SDF (eq. 3), compositing (eq. 1),
+and a NeRF++ background behind the unit sphere."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from capture2mesh.neural.config import RenderConfig
+from capture2mesh.neural.fields import Fields
+
+
+@dataclass
+class RenderOutput:
+    color: torch.Tensor  # R, 3
+    opacity: torch.Tensor  # R: foreground weight sum
+    weights: torch.Tensor  # R, S: foreground rendering weights w_i = T_i α_i
+    points: torch.Tensor  # R, S, 3: sample positions
+    sdf: torch.Tensor  # R, S
+    gradients: torch.Tensor  # R, S, 3: ∇f (differentiable)
+    depth: torch.Tensor  # R
+
+
+def sphere_interval(origins: torch.Tensor, directions: torch.Tensor, min_near: float = 0.05):
+    """Where each ray crosses the unit sphere; rays that miss get an empty interval at the origin."""
+    b = (origins * directions).sum(-1)
+    disc = b * b - ((origins * origins).sum(-1) - 1.0)
+    hit = disc > 0
+    root = disc.clamp_min(0).sqrt()
+    near = (-b - root).clamp_min(min_near)
+    far = torch.maximum(-b + root, near + 1e-3)
+    return torch.where(hit, near, torch.zeros_like(near)), torch.where(hit, far, torch.full_like(far, 1e-3)), hit
+
+
+def neus_alpha(sdf: torch.Tensor, cos: torch.Tensor, dists: torch.Tensor, inv_s: torch.Tensor) -> torch.Tensor:
+    """Eq. 3: α = max((Φ_s(f(x_i)) − Φ_s(f(x_{i+1}))) / Φ_s(f(x_i)), 0), with the section's end
+    SDFs estimated from its midpoint value and the ray–normal cosine."""
+    prev_cdf = torch.sigmoid((sdf - cos * dists * 0.5) * inv_s)
+    next_cdf = torch.sigmoid((sdf + cos * dists * 0.5) * inv_s)
+    return ((prev_cdf - next_cdf + 1e-5) / (prev_cdf + 1e-5)).clamp(0.0, 1.0)
+
+
+def composite(alpha: torch.Tensor) -> torch.Tensor:
+    """w_i = α_i Π_{j<i} (1 − α_j) (eq. 1)."""
+    transmittance = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1 - alpha + 1e-7], -1), -1)
+    return alpha * transmittance[:, :-1]
+
+
+def _sample_pdf(bins: torch.Tensor, weights: torch.Tensor, count: int, generator: torch.Generator | None):
+    pdf = (weights + 1e-5) / (weights + 1e-5).sum(-1, keepdim=True)
+    cdf = torch.cat([torch.zeros_like(pdf[:, :1]), pdf.cumsum(-1)], -1)
+    u = torch.rand(len(bins), count, device=bins.device, generator=generator)
+    index = torch.searchsorted(cdf, u, right=True).clamp(1, bins.shape[1] - 1)
+    lo, hi = torch.gather(bins, 1, index - 1), torch.gather(bins, 1, index)
+    c_lo, c_hi = torch.gather(cdf, 1, index - 1), torch.gather(cdf, 1, index)
+    return lo + (u - c_lo) / (c_hi - c_lo).clamp_min(1e-5) * (hi - lo)
+
+
+def render_rays(fields: Fields, origins: torch.Tensor, directions: torch.Tensor, config: RenderConfig,
+                cos_anneal: float, generator: torch.Generator | None = None,
+                create_graph: bool = True) -> RenderOutput:
+    near, far, _ = sphere_interval(origins, directions)
+    rays, device = len(origins), origins.device
+    steps = torch.linspace(0, 1, config.coarse_samples + 1, device=device)[:-1]
+    jitter = torch.rand(rays, config.coarse_samples, device=device, generator=generator) / config.coarse_samples
+    t = near[:, None] + (far - near)[:, None] * (steps[None] + jitter)
+    with torch.no_grad():  # NeuS up-sampling: place fine samples where a sharp SDF density would be
+        points = origins[:, None] + directions[:, None] * t[..., None]
+        sdf = fields.sdf.sdf(points.reshape(-1, 3)).reshape(rays, -1)
+        mid_sdf, dt = (sdf[:, 1:] + sdf[:, :-1]) / 2, (t[:, 1:] - t[:, :-1]).clamp_min(1e-5)
+        cos = ((sdf[:, 1:] - sdf[:, :-1]) / dt).clamp(-1e3, 0.0)
+        alpha = neus_alpha(mid_sdf, cos, dt, torch.tensor(config.upsample_inv_s, device=device))
+        fine = _sample_pdf(t, composite(alpha), config.fine_samples, generator)
+    t = torch.sort(torch.cat([t, fine], -1), -1).values
+    dists = torch.cat([t[:, 1:] - t[:, :-1], (far - t[:, -1:].squeeze(-1)).clamp_min(1e-3)[:, None]], -1)
+    mid = t + dists / 2
+    points = origins[:, None] + directions[:, None] * mid[..., None]
+    flat_dirs = directions[:, None].expand_as(points).reshape(-1, 3)
+    sdf, features, gradients = fields.sdf.with_gradient(points.reshape(-1, 3), create_graph=create_graph)
+    normals = gradients / gradients.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    colors = fields.color(points.reshape(-1, 3), flat_dirs, normals, features).reshape(rays, -1, 3)
+    true_cos = (flat_dirs * gradients).sum(-1)
+    # Cos-anneal (NeuS): early, the opacity sees the surface from both sides; later only front-facing.
+    cos = -(torch.relu(-true_cos * 0.5 + 0.5) * (1 - cos_anneal) + torch.relu(-true_cos) * cos_anneal)
+    alpha = neus_alpha(sdf, cos, dists.reshape(-1), fields.variance.inv_s()).reshape(rays, -1)
+    weights = composite(alpha)
+    foreground = (weights[..., None] * colors).sum(1)
+    opacity = weights.sum(-1)
+    background = _background(fields, origins, directions, far, config, generator)
+    color = foreground + (1 - opacity)[:, None] * background
+    depth = (weights * mid).sum(-1)
+    return RenderOutput(color, opacity, weights, points, sdf.reshape(rays, -1),
+                        gradients.reshape(rays, -1, 3), depth)
+
+
+def _background(fields: Fields, origins, directions, far, config: RenderConfig, generator) -> torch.Tensor:
+    """NeRF++: samples beyond the sphere spaced uniformly in inverse distance, from `far` to ~30×."""
+    rays, count = len(origins), config.background_samples
+    u = (torch.arange(count, device=origins.device) + torch.rand(rays, count, device=origins.device,
+                                                                  generator=generator)) / count
+    inverse = 1.0 - u * (1 - 1 / 30)  # 1 → 1/30, descending: distances grow
+    t = far[:, None] / inverse
+    points = origins[:, None] + directions[:, None] * t[..., None]
+    density, colors = fields.background(points.reshape(-1, 3), directions[:, None].expand_as(points).reshape(-1, 3))
+    dists = torch.cat([t[:, 1:] - t[:, :-1], torch.full_like(t[:, :1], 1e3)], -1)
+    alpha = 1 - torch.exp(-density.reshape(rays, count) * dists)
+    weights = composite(alpha)
+    return (weights[..., None] * colors.reshape(rays, count, 3)).sum(1)

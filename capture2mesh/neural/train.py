@@ -1,0 +1,165 @@
+"""The training loop, top to bottom like NeuS's: sample rays, render, losses, step.
+
+    loss = L_rgb + w_eik · L_eik + w_geo · L_geo        (eq. 11–12; L_geo only with Hi-NeuS)
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import torch
+
+from capture2mesh.errors import StageFailed
+from capture2mesh.neural import hi_neus
+from capture2mesh.neural.config import TrainConfig
+from capture2mesh.neural.data import RayBank, View, load_views, split_views
+from capture2mesh.neural.fields import Fields
+from capture2mesh.neural.rendering import render_rays
+
+CHECKPOINT = "checkpoint.pt"
+
+
+@dataclass
+class TrainResult:
+    steps: int
+    seconds: float
+    samples_per_second: float
+    losses: dict[str, float]
+    inv_s: float
+    psnr_holdout: float | None
+    holdout_views: int
+    resumed_from: int = 0
+    history: list[dict] = field(default_factory=list)
+
+
+def build_fields(config: TrainConfig, device: torch.device) -> Fields:
+    """Fields initialised from the config's seed without touching the global RNG."""
+    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+        torch.manual_seed(config.seed)
+        return Fields(config.model).to(device)
+
+
+def learning_rate_factor(step: int, config: TrainConfig) -> float:
+    """Linear warm-up, then cosine decay to 0.05× (NeuS's schedule)."""
+    if step < config.warmup_steps:
+        return (step + 1) / config.warmup_steps
+    progress = (step - config.warmup_steps) / max(config.steps - config.warmup_steps, 1)
+    return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
+
+
+def _save_checkpoint(path: Path, step: int, fields: Fields, optimizer: torch.optim.Optimizer) -> None:
+    temporary = path.with_suffix(".tmp")
+    torch.save({"step": step, "fields": fields.state_dict(), "optimizer": optimizer.state_dict()}, temporary)
+    os.replace(temporary, path)  # atomic: a kill never leaves a half-written checkpoint
+
+
+def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.device,
+          on_step: Callable[[int, dict], None] | None = None) -> tuple[Fields, TrainResult]:
+    views = load_views(capture, config.image_max_side, device)
+    training_views, held_out = split_views(views, config.holdout_every)
+    bank = RayBank(training_views)
+    fields = build_fields(config, device)
+    variance = list(fields.variance.parameters())
+    others = [p for name, p in fields.named_parameters() if not name.startswith("variance")]
+    optimizer = torch.optim.Adam([{"params": others, "lr": config.learning_rate},
+                                  {"params": variance, "lr": config.variance_learning_rate}],
+                                 betas=(0.9, 0.99), eps=1e-15)
+    base_rates = [group["lr"] for group in optimizer.param_groups]
+    checkpoint = resume_dir / CHECKPOINT
+    start = 0
+    if checkpoint.exists():
+        state = torch.load(checkpoint, map_location=device, weights_only=True)
+        fields.load_state_dict(state["fields"])
+        optimizer.load_state_dict(state["optimizer"])
+        start = int(state["step"])
+    generator = torch.Generator(device).manual_seed(config.seed + start)
+    buffer = hi_neus.GridBuffer(config.hi_neus.resolution, device)
+    previous: hi_neus.BufferState | None = None
+    history: list[dict] = []
+    log_path = resume_dir / "train_log.jsonl"
+    samples_per_ray = config.render.coarse_samples + config.render.fine_samples
+    began, last = time.perf_counter(), {}
+    for step in range(start, config.steps):
+        for group, rate in zip(optimizer.param_groups, base_rates):
+            group["lr"] = rate * learning_rate_factor(step, config)
+        origins, directions, target = bank.sample(config.rays_per_step, generator)
+        anneal = min(1.0, step / max(config.render.anneal_steps, 1))
+        out = render_rays(fields, origins, directions, config.render, anneal, generator)
+
+        loss_rgb = (out.color - target).abs().mean()  # L1, as NeuS (eq. 2 uses L2; L1 is robuster)
+        loss_eik = ((out.gradients.norm(dim=-1) - 1) ** 2).mean()  # eq. 11
+        loss = loss_rgb + config.w_eikonal * loss_eik
+        terms = {"rgb": loss_rgb.item(), "eikonal": loss_eik.item()}
+
+        if config.hi_neus.enabled:
+            buffer.record(out.points.detach(), out.weights.detach(), out.sdf.detach())
+            if previous is not None and step >= config.hi_neus.start_step:
+                targets = hi_neus.resample_targets(previous, config.hi_neus.resolution, config.hi_neus.points,
+                                                   config.hi_neus.contrast, generator)
+                if targets is not None:
+                    flat_w = out.weights.detach().reshape(-1) + 1e-6
+                    pick = torch.multinomial(flat_w, config.hi_neus.points, replacement=True, generator=generator)
+                    loss_geo, geo_terms = hi_neus.geometric_loss(
+                        fields.sdf, out.points.reshape(-1, 3)[pick], out.sdf.reshape(-1)[pick],
+                        out.gradients.reshape(-1, 3)[pick], targets, previous, config.hi_neus.resolution,
+                        config.hi_neus)
+                    loss = loss + config.hi_neus.w_geo * loss_geo
+                    terms.update({f"geo_{k}": v for k, v in geo_terms.items()})
+            if (step + 1) % config.hi_neus.refresh_every == 0:
+                previous = buffer.refresh()
+
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        inv_s = fields.variance.inv_s().detach().item()
+        if not torch.isfinite(loss) or not math.isfinite(inv_s) or inv_s > 1e5:
+            raise StageFailed(
+                f"Training diverged at step {step} (loss {float(loss):.4g}, inv_s {inv_s:.4g}).",
+                "Lower train.learning_rate, or resume from the last checkpoint with --set train.steps=…")
+        optimizer.step()
+        terms.update(step=step + 1, loss=loss.detach().item(), inv_s=inv_s,
+                     psnr=(-10 * torch.log10(((out.color.detach() - target) ** 2).mean())).item())
+        last = terms
+        if (step + 1) % config.log_every == 0 or step + 1 == config.steps:
+            history.append(terms)
+            with open(log_path, "a") as handle:
+                handle.write(json.dumps(terms) + "\n")
+        if (step + 1) % config.checkpoint_every == 0:
+            _save_checkpoint(checkpoint, step + 1, fields, optimizer)
+        if on_step:
+            on_step(step + 1, terms)
+    seconds = time.perf_counter() - began
+    steps_run = config.steps - start
+    psnr = evaluate_psnr(fields, load_held_out(capture, held_out, config, device), config) if held_out else None
+    return fields, TrainResult(
+        config.steps, round(seconds, 2),
+        round(steps_run * config.rays_per_step * samples_per_ray / max(seconds, 1e-9), 1),
+        {k: round(v, 6) for k, v in last.items() if isinstance(v, float)},
+        fields.variance.inv_s().detach().item(), psnr, len(held_out), start, history)
+
+
+def load_held_out(capture: Path, held_out: list[View], config: TrainConfig, device: torch.device) -> list[View]:
+    """The held-out views again, at the (smaller) PSNR resolution."""
+    names = {view.name for view in held_out}
+    return [v for v in load_views(capture, config.psnr_max_side, device) if v.name in names]
+
+
+def evaluate_psnr(fields: Fields, views: list[View], config: TrainConfig, chunk: int = 2048) -> float:
+    """PSNR over every pixel of the held-out views (no masks: the whole mask-free frame)."""
+    errors = []
+    for view in views:
+        colors = []
+        for o, d in zip(view.origins.split(chunk), view.directions.split(chunk)):
+            out = render_rays(fields, o, d, config.render, 1.0, create_graph=False)
+            colors.append(out.color.detach())
+        errors.append(((torch.cat(colors) - view.rgb.reshape(-1, 3)) ** 2).mean())
+    return float(-10 * torch.log10(torch.stack(errors).mean()))
+
+
+def config_dict(config: TrainConfig) -> dict:
+    return asdict(config)

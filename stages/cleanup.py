@@ -1,0 +1,48 @@
+"""cleanup: keep the captured object (no masks), repair it, decimate it to a detail budget."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from capture2mesh.engine import Stage, StageContext, setting
+from capture2mesh.errors import StageFailed
+
+
+@dataclass(frozen=True)
+class CleanupParams:
+    detail: Literal["xr", "preview", "reduced", "medium", "full"] = setting(
+        "preview", "Face budget: xr 10k, preview 25k, reduced 50k, medium 100k, full 250k.")
+    centre_radius: float = setting(0.5, "A kept part must come this close to the centre of interest (unit radii).")
+    ground_band: float = setting(0.02, "Faces within this height of the ground plane are the ground.")
+    smooth_steps: int = setting(0, "Taubin smoothing iterations (0 = none).")
+
+
+class CleanupStage(Stage):
+    name = "cleanup"
+    version = "1"
+    summary = "Remove ground, floaters and background shell; repair; decimate to the detail budget."
+    Params = CleanupParams
+    inputs = ("extract", "normalize")
+    outputs = ("mesh.ply",)
+    key_figures = ("faces", "components_kept", "faces_removed")
+
+    def run(self, ctx: StageContext, params: CleanupParams) -> dict[str, Any]:
+        import trimesh
+
+        from capture2mesh.mesh.cleanup import DETAIL_BUDGETS, isolate_object, repair_and_decimate
+
+        raw = trimesh.load(ctx.input("extract", "raw.ply"), process=False)
+        normalization = json.loads(ctx.input("normalize", "normalization.json").read_text())
+        isolated, stats = isolate_object(raw, normalization.get("ground_height_unit"),
+                                         centre_radius=params.centre_radius, ground_band=params.ground_band)
+        if len(isolated.faces) == 0:
+            raise StageFailed("Nothing of the mesh is near the centre of the capture: no object to keep.",
+                              "Check the normalization plot (cameras.png), or raise cleanup.centre_radius.")
+        budget = DETAIL_BUDGETS[params.detail]
+        mesh = repair_and_decimate(isolated, budget, params.smooth_steps)
+        mesh.export(ctx.output("mesh.ply"))
+        return {"faces": int(len(mesh.faces)), "budget": budget, "raw_faces": int(len(raw.faces)),
+                "components": stats.components, "components_kept": stats.kept_components,
+                "ground_faces_removed": stats.ground_faces_removed, "faces_removed": stats.faces_removed}

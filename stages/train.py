@@ -1,0 +1,86 @@
+"""train: fit the Hi-NeuS fields (SDF, colour, variance, background) to the normalized capture."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from typing import Any, Literal
+
+from capture2mesh.engine import Stage, StageContext, runtime, setting
+from capture2mesh.neural.config import FieldConfig, GridConfig, HiNeusConfig, RenderConfig, TrainConfig
+
+
+@dataclass(frozen=True)
+class TrainParams:
+    backbone: Literal["ngp", "neus"] = setting("ngp", "ngp: grid encoding + small MLPs; neus: NeuS's 8×256 MLP.")
+    steps: int = setting(600, "Optimization steps.")
+    rays_per_step: int = setting(512, "Rays per step, drawn across all training views.")
+    learning_rate: float = setting(0.01, "Adam learning rate (warm-up, then cosine decay).")
+    grid_levels: int = setting(8, "Grid levels of the ngp encoding.")
+    grid_log2_table: int = setting(16, "log2 entries per grid level.")
+    grid_max_resolution: int = setting(256, "Finest grid resolution.")
+    coarse_samples: int = setting(24, "Stratified samples per ray (placement only, no gradients).")
+    fine_samples: int = setting(16, "Samples per ray placed by the coarse SDF.")
+    background_samples: int = setting(8, "NeRF++ background samples per ray.")
+    anneal_steps: int = setting(200, "Cos-anneal length in steps.")
+    w_eikonal: float = setting(0.1, "Eikonal loss weight (eq. 11).")
+    hi_neus: bool = setting(True, "The Hi-NeuS refinement; false trains the plain backbone (the baseline).")
+    buffer_resolution: int = setting(64, "Hi-NeuS grid-buffer resolution (32, 64 or 128).")
+    refresh_every: int = setting(10, "Steps accumulated before the buffer is refreshed.")
+    geo_start: int = setting(150, "Step at which L_geo switches on.")
+    w_geo: float = setting(0.01, "L_geo weight (0.01; 0.1 gives more compact meshes).")
+    image_max_side: int = setting(320, "Training images are resized to this longest side.")
+    seed: int = setting(0, "Random seed.")
+    device: Literal["auto", "cpu", "cuda"] = runtime("auto", "auto: CUDA when available, else the CPU.")
+    threads: int = runtime(0, "CPU threads for torch (0 = all cores).")
+
+
+def train_config(params: TrainParams) -> TrainConfig:
+    base = TrainConfig()
+    return replace(
+        base, steps=params.steps, rays_per_step=params.rays_per_step, learning_rate=params.learning_rate,
+        w_eikonal=params.w_eikonal, seed=params.seed, image_max_side=params.image_max_side,
+        model=FieldConfig(backbone=params.backbone, grid=GridConfig(
+            levels=params.grid_levels, log2_table=params.grid_log2_table,
+            max_resolution=params.grid_max_resolution)),
+        render=RenderConfig(coarse_samples=params.coarse_samples, fine_samples=params.fine_samples,
+                            background_samples=params.background_samples, anneal_steps=params.anneal_steps),
+        hi_neus=HiNeusConfig(enabled=params.hi_neus, resolution=params.buffer_resolution,
+                             refresh_every=params.refresh_every, start_step=params.geo_start,
+                             w_geo=params.w_geo),
+    )
+
+
+class TrainStage(Stage):
+    name = "train"
+    version = "1"
+    summary = "Train the SDF and colour fields with Hi-NeuS (no masks)."
+    Params = TrainParams
+    inputs = ("normalize",)
+    outputs = ("model.pt", "train_config.json", "train_log.jsonl")
+    key_figures = ("steps", "seconds", "samples_per_second", "psnr_holdout")
+
+    def run(self, ctx: StageContext, params: TrainParams) -> dict[str, Any]:
+        import torch
+
+        from capture2mesh.neural.train import config_dict, train
+
+        if params.threads:
+            torch.set_num_threads(params.threads)
+        wants_cuda = params.device == "cuda" or (params.device == "auto" and torch.cuda.is_available())
+        device = torch.device("cuda" if wants_cuda else "cpu")
+        config = train_config(params)
+        assert ctx.resume_dir is not None
+        with ctx.progress("training", params.steps) as bar:
+            def on_step(step: int, terms: dict) -> None:
+                bar.advance(note=f"loss {terms['loss']:.4f} psnr {terms['psnr']:.1f} inv_s {terms['inv_s']:.0f}")
+
+            fields, result = train(ctx.input("normalize"), ctx.resume_dir, config, device, on_step)
+        torch.save({"fields": fields.state_dict()}, ctx.output("model.pt"))
+        ctx.output("train_config.json").write_text(json.dumps(config_dict(config), indent=2))
+        log = ctx.resume_dir / "train_log.jsonl"
+        ctx.output("train_log.jsonl").write_text(log.read_text() if log.exists() else "")
+        return {"device": device.type, "steps": result.steps, "seconds": result.seconds,
+                "samples_per_second": result.samples_per_second, "psnr_holdout": result.psnr_holdout,
+                "holdout_views": result.holdout_views, "inv_s": round(result.inv_s, 2),
+                "final_losses": result.losses, "resumed_from_step": result.resumed_from}

@@ -1,0 +1,93 @@
+from __future__ import annotations
+
+import math
+
+import torch
+
+from capture2mesh.neural import hi_neus
+from capture2mesh.neural.config import FieldConfig, GridConfig, HiNeusConfig
+from capture2mesh.neural.encodings import GridEncoding
+from capture2mesh.neural.fields import Fields, SDFField
+from capture2mesh.neural.rendering import composite, neus_alpha, sphere_interval
+
+
+def test_sdf_starts_as_the_init_sphere():
+    torch.manual_seed(0)
+    field = SDFField(FieldConfig(init_radius=0.5, grid=GridConfig(levels=4, log2_table=12, max_resolution=32)))
+    points = torch.tensor([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0], [0.0, -0.9, 0.0]])
+    assert torch.allclose(field.sdf(points), torch.tensor([-0.5, 0.0, 0.4]), atol=0.02)
+    _, _, gradient = field.with_gradient(torch.tensor([[0.3, 0.4, 0.0]]))
+    assert torch.allclose(gradient, torch.tensor([[0.6, 0.8, 0.0]]), atol=0.05)
+
+
+def test_grid_encoding_interpolates_its_table_trilinearly():
+    encoding = GridEncoding(GridConfig(levels=1, features=1, log2_table=12, base_resolution=4, max_resolution=4))
+    with torch.no_grad():  # a linear function of the dense corner index: interpolation must reproduce it
+        r = 5
+        ijk = torch.stack(torch.meshgrid(*[torch.arange(r)] * 3, indexing="ij"), -1).reshape(-1, 3)
+        dense_index = ijk[:, 0] + r * (ijk[:, 1] + r * ijk[:, 2])
+        encoding.table[dense_index, 0] = ijk.float() @ torch.tensor([1.0, 2.0, 3.0])
+    x = torch.rand(100, 3)
+    expected = (x * 4) @ torch.tensor([1.0, 2.0, 3.0])
+    assert torch.allclose(encoding(x)[:, 0], expected, atol=1e-4)
+
+
+def test_ray_through_the_centre_spans_the_diameter():
+    near, far, hit = sphere_interval(torch.tensor([[0.0, 0.0, -3.0], [0.0, 2.0, -3.0]]),
+                                     torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]]))
+    assert hit.tolist() == [True, False]
+    assert math.isclose(near[0].item(), 2.0, abs_tol=1e-6) and math.isclose(far[0].item(), 4.0, abs_tol=1e-6)
+
+
+def test_sharp_sdf_puts_all_weight_at_the_surface_crossing():
+    t = torch.linspace(0.0, 2.0, 201)[None]
+    sdf = 1.0 - t  # a plane crossed at t = 1, seen head-on (cos = −1)
+    dists = torch.full_like(t, 0.01)
+    alpha = neus_alpha(sdf, torch.full_like(t, -1.0), dists, torch.tensor(2000.0))
+    weights = composite(alpha)
+    assert weights.sum().item() > 0.99 and abs(t[0, weights.argmax()].item() - 1.0) < 0.011
+
+
+def test_buffer_averages_per_cell_over_hits():
+    buffer = hi_neus.GridBuffer(4, torch.device("cpu"))
+    points = torch.tensor([[0.1, 0.1, 0.1], [0.2, 0.2, 0.2], [-0.9, -0.9, -0.9], [1.5, 0.0, 0.0]])
+    buffer.record(points, torch.tensor([0.2, 0.6, 1.0, 5.0]), torch.tensor([0.01, 0.03, -0.2, 9.0]))
+    state = buffer.refresh()
+    index, inside = hi_neus.cell_index(points, 4)
+    assert inside.tolist() == [True, True, True, False]
+    assert math.isclose(state.weights[index[0]].item(), 0.4, rel_tol=1e-6)  # (0.2 + 0.6) / 2 hits
+    assert math.isclose(state.sdf[index[0]].item(), 0.02, rel_tol=1e-5)
+    assert int(state.valid.sum()) == 2 and buffer.hits.sum().item() == 0  # refreshed: empty again
+
+
+def test_contrast_and_resampling_follow_the_weights():
+    weights = torch.tensor([0.1, 0.5, 0.9, 0.0])
+    valid = torch.tensor([True, True, True, False])
+    sharpened = hi_neus.contrast(weights, valid, 1.0)  # mean 0.5: w + (w − 0.5), clipped at 0
+    assert torch.allclose(sharpened, torch.tensor([0.0, 0.5, 1.3, 0.0]))
+    state = hi_neus.BufferState(torch.zeros(8), torch.zeros(8), torch.ones(8, dtype=torch.bool))
+    state.weights[7] = 1.0  # only the (+, +, +) cell of a 2³ grid carries weight
+    targets = hi_neus.resample_targets(state, 2, 500, 1.0, torch.Generator().manual_seed(0))
+    assert (targets > 0).all() and (targets < 1).all()
+
+
+def test_pulling_an_exact_sdf_lands_on_the_surface_and_the_loss_sees_it():
+    field = SDFField(FieldConfig(init_radius=0.5, grid=GridConfig(levels=2, log2_table=10, max_resolution=8)))
+    with torch.no_grad():
+        field.net[-1].weight.zero_()  # exactly the sphere of radius 0.5
+    queries = torch.randn(300, 3) * 0.4
+    sdf, _, gradient = field.with_gradient(queries)
+    pulled = hi_neus.pull(queries, sdf, gradient, detach_gradient=False)
+    assert torch.allclose(pulled.norm(dim=-1), torch.full((300,), 0.5), atol=1e-4)
+    on_sphere = torch.nn.functional.normalize(torch.randn(4000, 3), dim=-1) * 0.5
+    far_targets = on_sphere * 1.6  # a sphere of radius 0.8
+    state = hi_neus.BufferState(torch.ones(64 ** 3), torch.zeros(64 ** 3), torch.ones(64 ** 3, dtype=torch.bool))
+    near, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, on_sphere, state, 64, HiNeusConfig())
+    far, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, far_targets, state, 64, HiNeusConfig())
+    assert near.item() < 0.01 < far.item()
+
+
+def test_fields_move_to_a_device_as_one_module():
+    fields = Fields(FieldConfig(grid=GridConfig(levels=2, log2_table=10, max_resolution=8)))
+    assert {p.device.type for p in fields.parameters()} == {"cpu"}
+    assert fields.variance.inv_s().item() == torch.exp(torch.tensor(3.0)).item()

@@ -1,0 +1,61 @@
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from capture2mesh.neural.config import FieldConfig, GridConfig, HiNeusConfig, RenderConfig, TrainConfig
+from capture2mesh.neural.train import CHECKPOINT, train
+
+TINY = TrainConfig(
+    steps=6, rays_per_step=64, warmup_steps=2, image_max_side=40, holdout_every=4, psnr_max_side=16,
+    checkpoint_every=3, log_every=2,
+    model=FieldConfig(hidden=16, grid=GridConfig(levels=2, log2_table=10, base_resolution=4, max_resolution=8)),
+    render=RenderConfig(coarse_samples=8, fine_samples=4, background_samples=4, anneal_steps=4),
+    hi_neus=HiNeusConfig(resolution=16, refresh_every=2, start_step=2, points=64),
+)
+
+
+@pytest.fixture(scope="module")
+def unit_capture(tiny_example, tmp_path_factory) -> Path:
+    """The tiny example in the normalize stage's layout: cameras moved into a unit-sphere frame."""
+    folder = tmp_path_factory.mktemp("unit")
+    truth = json.loads((tiny_example / "transforms.json").read_text())
+    frames = []
+    for frame in truth["frames"]:
+        matrix = np.asarray(frame["transform_matrix"])
+        matrix[:3, 3] = (matrix[:3, 3] - [0, 0, 0.55]) / 1.4  # object centre at the origin, radius ~1
+        frames.append({"file_path": frame["file_path"], "transform_matrix": matrix.tolist()})
+    (folder / "images").mkdir()
+    for name in os.listdir(tiny_example / "images"):
+        (folder / "images" / name).symlink_to(tiny_example / "images" / name)
+    keys = ("w", "h", "fl_x", "fl_y", "cx", "cy")
+    (folder / "transforms.json").write_text(json.dumps({**{k: truth[k] for k in keys}, "frames": frames}))
+    return folder
+
+
+def test_training_is_reproducible_and_learns(unit_capture, tmp_path):
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+    first = train(unit_capture, tmp_path / "a", TINY, torch.device("cpu"))[1]
+    second = train(unit_capture, tmp_path / "b", TINY, torch.device("cpu"))[1]
+    assert first.losses == second.losses  # same seed, same CPU: the same numbers
+    assert first.history[-1]["rgb"] < first.history[0]["rgb"]
+    assert first.holdout_views == 6 and first.psnr_holdout is not None and first.psnr_holdout > 5
+    assert any("geo_cd" in row for row in first.history)  # Hi-NeuS switched on
+
+
+def test_a_killed_run_resumes_from_its_last_checkpoint(unit_capture, tmp_path):
+    resume = tmp_path / "resume"
+    resume.mkdir()
+    train(unit_capture, resume, replace(TINY, steps=3), torch.device("cpu"))
+    assert (resume / CHECKPOINT).exists()
+    result = train(unit_capture, resume, TINY, torch.device("cpu"))[1]
+    assert result.resumed_from == 3 and result.steps == 6
+    state = torch.load(resume / CHECKPOINT, weights_only=True)
+    assert state["step"] == 6
