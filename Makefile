@@ -24,7 +24,7 @@ $(STAMP): pyproject.toml
 
 run: setup
 	$(BIN)/capture2mesh example $(EXAMPLE)
-	$(BIN)/capture2mesh run $(EXAMPLE)/video.mp4 --work $(WORK)
+	$(BIN)/capture2mesh run $(EXAMPLE)/video.mp4 --work $(WORK) --out out/example.glb
 	$(BIN)/capture2mesh status --work $(WORK)
 
 test: setup

@@ -28,7 +28,7 @@ def default_example(tmp_path_factory) -> Path:
 
 
 def run_to_normalize(source: Path, work: Path) -> dict:
-    result = runner.invoke(app, ["run", str(source), "--work", str(work)])
+    result = runner.invoke(app, ["run", str(source), "--work", str(work), "--until", "normalize"])
     assert result.exit_code == 0, result.output
     status = json.loads(runner.invoke(app, ["status", "--work", str(work), "--json"]).output)
     return {row["stage"]: row for row in status["stages"]}
@@ -61,8 +61,22 @@ def test_example_capture_is_posed_exactly_and_normalized_around_the_object(defau
     assert np.linalg.norm(in_unit, axis=1).max() < 1.0
     assert np.ptp(in_unit, axis=0).max() / 2 >= 0.35
 
-    second = runner.invoke(app, ["run", str(default_example / "video.mp4"), "--work", str(tmp_path / "work")])
+    second = runner.invoke(app, ["run", str(default_example / "video.mp4"), "--work", str(tmp_path / "work"),
+                                 "--until", "normalize"])
     assert second.exit_code == 0 and second.output.count("cached") == 3
+
+
+def test_example_capture_becomes_a_glb(default_example, tmp_path):
+    """The whole pipeline, as `make run` runs it, with a shortened training."""
+    out = tmp_path / "toy.glb"
+    result = runner.invoke(app, ["run", str(default_example / "video.mp4"), "--work", str(tmp_path / "work"),
+                                 "--out", str(out), "--set", "train.steps=200"])
+    assert result.exit_code == 0, result.output
+    scene = trimesh.load(out)
+    mesh = next(iter(scene.geometry.values()))
+    assert 1000 < len(mesh.faces) <= 25_000 * 1.05  # the preview detail budget
+    assert abs(mesh.bounds[0][1]) < 1e-6  # +Y up, standing on y = 0
+    assert mesh.visual.kind == "vertex" and np.ptp(np.asarray(mesh.visual.vertex_colors)[:, :3]) > 20
 
 
 def _watch_video(tmp_path: Path, portrait_hevc: bool) -> Path:
