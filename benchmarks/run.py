@@ -21,20 +21,18 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 from rich.console import Console
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import colmap_cli  # noqa: E402
 
-from capture2mesh.capture.alignment import rotation_angle_deg, similarity  # noqa: E402
+from capture2mesh.capture.alignment import pose_errors  # noqa: E402
 from capture2mesh.engine.pipeline import load_preset  # noqa: E402
 from capture2mesh.engine.runner import RunOptions, RunRecord, run_pipeline  # noqa: E402
 from capture2mesh.synthetic.render import ExampleSpec, render_example  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-OPENCV = np.diag([1.0, -1.0, -1.0, 1.0])
 
 
 def _commit() -> str:
@@ -54,19 +52,8 @@ def _pipeline(source: Path, work: Path, overrides: dict | None = None) -> tuple[
 
 
 def _pose_error(example: Path, normalized: Path) -> dict:
-    def poses(path: Path) -> dict:
-        data = json.loads(path.read_text())
-        return {Path(f["file_path"]).stem: np.asarray(f["transform_matrix"]) @ OPENCV for f in data["frames"]}
-
-    truth, ours = poses(example / "transforms.json"), poses(normalized / "transforms.json")
-    names = sorted(ours)
-    a, b = np.array([ours[n][:3, 3] for n in names]), np.array([truth[n][:3, 3] for n in names])
-    scale, rotation, translation = similarity(a, b)
-    radius = np.median(np.linalg.norm(b - b.mean(axis=0), axis=1))
-    error = np.linalg.norm(scale * a @ rotation.T + translation - b, axis=1) / radius
-    angles = [rotation_angle_deg(rotation @ ours[n][:3, :3], truth[n][:3, :3]) for n in names]
-    return {"centre_error_max_pct_of_orbit": round(100 * float(error.max()), 3),
-            "rotation_error_max_deg": round(max(angles), 3)}
+    errors = pose_errors(example / "transforms.json", normalized / "transforms.json")
+    return {k: round(errors[k], 3) for k in ("centre_error_max_pct_of_orbit", "rotation_error_max_deg")}
 
 
 def _poses_row(label: str, seconds: float, outcomes: dict, colmap: dict | None) -> dict:

@@ -29,14 +29,13 @@ class ExtractStage(Stage):
     key_figures = ("faces", "seconds")
 
     def run(self, ctx: StageContext, params: ExtractParams) -> dict[str, Any]:
-        import torch
         import trimesh
 
         from capture2mesh.mesh.extract import extract_mesh
+        from capture2mesh.neural.device import resolve_device
         from capture2mesh.neural.query import load_fields, sdf_function, vertex_colours
 
-        wants_cuda = params.device == "cuda" or (params.device == "auto" and torch.cuda.is_available())
-        device = torch.device("cuda" if wants_cuda else "cpu")
+        device = resolve_device(params.device)
         fields = load_fields(ctx.input("train", "model.pt"), ctx.input("train", "train_config.json"), device)
         started = time.perf_counter()
         cells = params.resolution - params.resolution % params.block  # resolution − 1 divisible by block

@@ -63,14 +63,15 @@ class TrainStage(Stage):
     def run(self, ctx: StageContext, params: TrainParams) -> dict[str, Any]:
         import torch
 
+        from capture2mesh.neural.device import resolve_device
         from capture2mesh.neural.train import config_dict, train
 
         if params.threads:
             torch.set_num_threads(params.threads)
-        wants_cuda = params.device == "cuda" or (params.device == "auto" and torch.cuda.is_available())
-        device = torch.device("cuda" if wants_cuda else "cpu")
+        device = resolve_device(params.device)
         config = train_config(params)
         assert ctx.resume_dir is not None
+        ctx.resume_dir.mkdir(parents=True, exist_ok=True)  # checkpoints: a killed run resumes here
         with ctx.progress("training", params.steps) as bar:
             def on_step(step: int, terms: dict) -> None:
                 bar.advance(note=f"loss {terms['loss']:.4f} psnr {terms['psnr']:.1f} inv_s {terms['inv_s']:.0f}")

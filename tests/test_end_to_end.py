@@ -11,12 +11,11 @@ import pytest
 import trimesh
 from typer.testing import CliRunner
 
-from capture2mesh.capture.alignment import rotation_angle_deg, similarity
+from capture2mesh.capture.alignment import pose_errors
 from capture2mesh.cli import app
 from tests.conftest import requires_shared
 
 runner = CliRunner()
-OPENCV = np.diag([1.0, -1.0, -1.0, 1.0])
 pytestmark = pytest.mark.slow
 
 
@@ -34,27 +33,18 @@ def run_to_normalize(source: Path, work: Path) -> dict:
     return {row["stage"]: row for row in status["stages"]}
 
 
-def camera_poses(transforms: Path) -> dict[str, np.ndarray]:
-    data = json.loads(transforms.read_text())
-    return {Path(f["file_path"]).stem: np.asarray(f["transform_matrix"]) @ OPENCV for f in data["frames"]}
-
-
 def test_example_capture_is_posed_exactly_and_normalized_around_the_object(default_example, tmp_path):
     stages = run_to_normalize(default_example / "video.mp4", tmp_path / "work")
     poses = stages["poses"]["figures"]
     assert poses["registered"] == poses["total"] == stages["frames"]["figures"]["kept"] >= 55
 
-    truth = camera_poses(default_example / "transforms.json")
-    estimate = camera_poses(Path(stages["normalize"]["folder"]) / "transforms.json")
-    names = sorted(estimate)
-    ours = np.array([estimate[n][:3, 3] for n in names])
-    theirs = np.array([truth[n][:3, 3] for n in names])
-    scale, rotation, translation = similarity(ours, theirs)
-    orbit_radius = np.median(np.linalg.norm(theirs - theirs.mean(axis=0), axis=1))
-    centre_error = np.linalg.norm(scale * ours @ rotation.T + translation - theirs, axis=1)
-    assert centre_error.max() < 0.005 * orbit_radius
-    angles = [rotation_angle_deg(rotation @ estimate[n][:3, :3], truth[n][:3, :3]) for n in names]
-    assert max(angles) < 0.3
+    errors = pose_errors(default_example / "transforms.json",
+                         Path(stages["normalize"]["folder"]) / "transforms.json")
+    assert errors["frames"] == poses["registered"]
+    assert errors["centre_error_max_pct_of_orbit"] < 0.5
+    assert errors["rotation_error_max_deg"] < 0.3
+    scale = errors["scale"]
+    rotation, translation = np.asarray(errors["rotation"]), np.asarray(errors["translation"])
 
     gt_object = trimesh.load(default_example / "object.ply").vertices
     in_unit = (gt_object - translation) @ rotation / scale

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 
 
@@ -23,3 +26,27 @@ def rotation_angle_deg(a: np.ndarray, b: np.ndarray) -> float:
     """Angle of the rotation taking a to b (3×3 rotations)."""
     cosine = (np.trace(a.T @ b) - 1) / 2
     return float(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
+
+
+def pose_errors(truth_transforms: Path, estimated_transforms: Path) -> dict[str, float]:
+    """Grade estimated poses (nerfstudio transforms.json) against the truth, frames matched by
+    name: after a similarity alignment of the camera centres, the largest centre error as a
+    percentage of the orbit radius and the largest rotation error in degrees."""
+    truth, ours = _camera_poses(truth_transforms), _camera_poses(estimated_transforms)
+    names = sorted(set(truth) & set(ours))
+    a, b = np.array([ours[n][:3, 3] for n in names]), np.array([truth[n][:3, 3] for n in names])
+    scale, rotation, translation = similarity(a, b)
+    radius = np.median(np.linalg.norm(b - b.mean(axis=0), axis=1))
+    error = np.linalg.norm(scale * a @ rotation.T + translation - b, axis=1) / radius
+    angles = [rotation_angle_deg(rotation @ ours[n][:3, :3], truth[n][:3, :3]) for n in names]
+    return {"frames": len(names), "centre_error_max_pct_of_orbit": 100 * float(error.max()),
+            "rotation_error_max_deg": max(angles), "scale": scale, "rotation": rotation.tolist(),
+            "translation": translation.tolist()}
+
+
+def _camera_poses(path: Path) -> dict[str, np.ndarray]:
+    """Camera-to-world matrices (OpenCV axes) of a nerfstudio transforms.json, by frame name."""
+    data = json.loads(path.read_text())
+    opengl_to_opencv = np.diag([1.0, -1.0, -1.0, 1.0])
+    return {Path(f["file_path"]).stem: np.asarray(f["transform_matrix"]) @ opengl_to_opencv
+            for f in data["frames"]}

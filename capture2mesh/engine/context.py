@@ -37,7 +37,7 @@ class StageContext:
     source: Path | None = None
     resume_dir: Path | None = None
     """Survives an interrupted or failed run of this stage with the same key (checkpoints go here);
-    removed once the stage succeeds."""
+    the stage creates it when it needs it; the engine removes it once the stage succeeds."""
     upstream: dict[str, Path] = field(default_factory=dict)
     threads: int = 0
     show_progress: bool = True

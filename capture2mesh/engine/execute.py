@@ -186,7 +186,6 @@ def run_stage(job: StageJob, console: Console) -> dict[str, Any]:
     """
     stage_dir = job.final_dir.parent
     stage_dir.mkdir(parents=True, exist_ok=True)
-    resume_dir(job).mkdir(exist_ok=True)
     out = stage_dir / f"{TMP_PREFIX}{job.key[:KEY_CHARS]}-{os.getpid()}"
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir()

@@ -109,11 +109,13 @@ def test_input_error_fails_stage_and_caches_nothing(harness):
 def test_crash_in_isolated_stage_is_a_clear_failure(harness):
     with pytest.raises(StageFailed, match="killed by signal 9"):
         harness.run({"slow": {"crash": "true"}})
-    folders = list((harness.work / "slow").iterdir())
-    assert [p.name.startswith("failed-") for p in folders] == [True]
+    folders = sorted((harness.work / "slow").iterdir())
+    assert [p.name.split("-")[0] for p in folders] == ["failed", "resume"]
     assert read_json(folders[0] / "manifest.json")["state"] == "FAILED"
-    ran, _ = harness.run()  # without the crash it completes; upstream stays cached
+    ran, outcomes = harness.run()  # without the crash it completes; upstream stays cached
     assert ran == ["slow"]
+    assert outcomes[2].manifest["figures"]["attempt"] == 2  # it found what the crashed run left
+    assert not list((harness.work / "slow").glob("resume-*"))  # removed once the stage succeeded
 
 
 def test_concurrent_run_is_refused(harness):
@@ -151,7 +153,7 @@ def test_sigkill_midway_leaves_nothing_done_and_rerun_completes(harness, tmp_pat
     os.killpg(process.pid, signal.SIGKILL)  # the parent and its stage child, as a kill -9 would
     process.wait()
     slow_dirs = list((harness.work / "slow").iterdir())
-    assert all(p.name.startswith(".tmp-") for p in slow_dirs)  # nothing marked done
+    assert all(p.name.startswith((".tmp-", "resume-")) for p in slow_dirs)  # nothing marked done
     assert (harness.work / ".lock").exists()  # left behind by the dead run
     ran, outcomes = harness.run()
     assert ran == ["slow"]

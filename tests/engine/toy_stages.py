@@ -70,7 +70,7 @@ class Count(Stage):
 @dataclass(frozen=True)
 class SlowParams:
     seconds: float = setting(0.0, "How long to work.")
-    crash: bool = setting(False, "Kill its own process midway (SIGKILL).")
+    crash: bool = runtime(False, "Kill its own process midway (SIGKILL); not in the key, so a rerun resumes.")
     marker: str = runtime("", "File created once the stage has started.")
     ledger: str = runtime("", "File that counts runs.")
 
@@ -86,6 +86,10 @@ class Slow(Stage):
 
     def run(self, ctx: StageContext, params: SlowParams) -> dict:
         _count_run(params.ledger, self.name)
+        ctx.resume_dir.mkdir(parents=True, exist_ok=True)
+        attempts = ctx.resume_dir / "attempts.txt"
+        attempt = int(attempts.read_text()) + 1 if attempts.exists() else 1
+        attempts.write_text(str(attempt))
         ctx.output("partial.txt").write_text("started")
         print("a line on stdout goes into the log")
         if params.marker:
@@ -94,4 +98,4 @@ class Slow(Stage):
             os.kill(os.getpid(), signal.SIGKILL)
         time.sleep(params.seconds)
         ctx.output("done.txt").write_text(ctx.input("count", "count.json").read_text())
-        return {"pid": os.getpid()}
+        return {"pid": os.getpid(), "attempt": attempt}

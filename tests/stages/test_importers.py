@@ -15,7 +15,7 @@ runner = CliRunner()
 
 
 def run(source: Path, work: Path):
-    result = runner.invoke(app, ["run", str(source), "--work", str(work)])
+    result = runner.invoke(app, ["run", str(source), "--work", str(work), "--until", "normalize"])
     status = json.loads(runner.invoke(app, ["status", "--work", str(work), "--json"]).output) \
         if result.exit_code == 0 else None
     return result, ({row["stage"]: row for row in status["stages"]} if status else None)
