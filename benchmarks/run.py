@@ -5,7 +5,8 @@ the date. Measures what exists today:
 - rendering the bundled example capture (target: under a minute, 60 frames at 320×240);
 - the pipeline up to `normalize` on it: time, frames posed, pose error against the ground truth;
 - the same on the shared watch photos (real iPhone photos; target: ≥ 90 % posed, < 1 px, < 3 min);
-- Debian's COLMAP 3.8 CLI on the same frames, side by side with our poses stage.
+- Debian's COLMAP 3.8 CLI on the same frames, side by side with our poses stage;
+- the rest of the preview pipeline on the example: training speed, held-out PSNR, faces, times.
 """
 
 from __future__ import annotations
@@ -43,11 +44,12 @@ def _commit() -> str:
         return "unknown"
 
 
-def _pipeline(source: Path, work: Path, overrides: dict | None = None) -> tuple[float, dict]:
-    configured = load_preset("preview").configure(overrides or {})
-    record = RunRecord(source=str(source), preset="preview", overrides=overrides or {})
+def _pipeline(source: Path, work: Path, until: str | None = "normalize") -> tuple[float, dict]:
+    configured = load_preset("preview").configure({})
+    record = RunRecord(source=str(source), preset="preview", overrides={})
     start = time.perf_counter()
-    outcomes = run_pipeline(configured, work, record, RunOptions(show_progress=False), Console(quiet=True))
+    outcomes = run_pipeline(configured, work, record, RunOptions(until=until, show_progress=False),
+                            Console(quiet=True))
     return time.perf_counter() - start, {o.name: o for o in outcomes}
 
 
@@ -90,6 +92,18 @@ def main() -> None:
         seconds, cached = _pipeline(tmp / "example" / "video.mp4", tmp / "work-example")
         rows.append({"benchmark": "example, cached re-run", "seconds": round(seconds, 3),
                      "states": sorted({o.state for o in cached.values()})})
+        if not args.quick:
+            seconds, outcomes = _pipeline(tmp / "example" / "video.mp4", tmp / "work-example", until=None)
+            train = outcomes["train"].manifest
+            rows.append({
+                "benchmark": "example → GLB (preview, train to export)", "seconds": round(seconds, 2),
+                "train_s": train["duration_s"], "samples_per_s": train["figures"]["samples_per_second"],
+                "target_samples_per_s": 400_000, "psnr_holdout_db": round(train["figures"]["psnr_holdout"], 2),
+                "train_peak_rss_mb": train["peak_rss_mb"],
+                "raw_faces": outcomes["extract"].manifest["figures"]["faces"],
+                "extract_s": outcomes["extract"].manifest["duration_s"],
+                "faces": outcomes["export"].manifest["figures"]["faces"],
+            })
         watch = SHARED / "watch_photos"
         if not args.quick and watch.exists():
             seconds, outcomes = _pipeline(watch, tmp / "work-watch")
