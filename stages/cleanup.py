@@ -21,7 +21,7 @@ class CleanupParams:
 
 class CleanupStage(Stage):
     name = "cleanup"
-    version = "1"
+    version = "2"
     summary = "Remove ground, floaters and background shell; repair; decimate to the detail budget."
     Params = CleanupParams
     inputs = ("extract", "normalize")
@@ -42,6 +42,8 @@ class CleanupStage(Stage):
                               "Check the normalization plot (cameras.png), or raise cleanup.centre_radius.")
         budget = DETAIL_BUDGETS[params.detail]
         mesh = repair_and_decimate(isolated, budget, params.smooth_steps)
+        if len(mesh.faces) > 1.05 * budget:
+            ctx.warn(f"decimation stopped at {len(mesh.faces)} faces, above the {params.detail} budget of {budget}")
         mesh.export(ctx.output("mesh.ply"))
         return {"faces": int(len(mesh.faces)), "budget": budget, "raw_faces": int(len(raw.faces)),
                 "components": stats.components, "components_kept": stats.kept_components,

@@ -74,9 +74,14 @@ def repair_and_decimate(mesh: trimesh.Trimesh, target_faces: int, smooth_steps: 
     meshset.meshing_close_holes(maxholesize=30)
     if smooth_steps:
         meshset.apply_coord_taubin_smoothing(stepsmoothnum=smooth_steps)
-    if meshset.current_mesh().face_number() > target_faces:
+    for preserve_topology in (True, False):
+        # Topology-preserving collapses can stall on a noisy neural mesh far above the budget;
+        # then the budget wins over the topology.
+        if meshset.current_mesh().face_number() <= 1.05 * target_faces:
+            break
         meshset.meshing_decimation_quadric_edge_collapse(
-            targetfacenum=target_faces, preservenormal=True, preservetopology=True, qualitythr=0.5)
+            targetfacenum=target_faces, preservenormal=True, preservetopology=preserve_topology,
+            qualitythr=0.5)
     current = meshset.current_mesh()
     result = trimesh.Trimesh(current.vertex_matrix(), current.face_matrix(), process=False)
     if mesh.visual.kind == "vertex":
