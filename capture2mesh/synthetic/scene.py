@@ -78,12 +78,15 @@ class NoiseTexture:
         directions = rng.normal(size=(3, waves, 3))
         directions /= np.linalg.norm(directions, axis=-1, keepdims=True)
         frequencies = scale * rng.uniform(0.5, 2.0, size=(3, waves, 1))
-        self.waves = directions * frequencies
-        self.phases = rng.uniform(0, 2 * np.pi, size=(3, waves))
+        # float32 halves the cost of the sines, most of the example's rendering time
+        self.waves = (directions * frequencies).reshape(-1, 3).T.astype(np.float32)  # 3 × (3·waves)
+        self.phases = rng.uniform(0, 2 * np.pi, size=3 * waves).astype(np.float32)
+        self.count = waves
         self.palette = np.asarray(palette, dtype=np.float64)
 
     def __call__(self, points: np.ndarray, faces: np.ndarray | None = None) -> np.ndarray:
-        fields = [np.sin(points @ self.waves[i].T + self.phases[i]).mean(axis=1) for i in range(3)]
+        waves = np.sin(points.astype(np.float32) @ self.waves + self.phases)
+        fields = [waves[:, i * self.count:(i + 1) * self.count].mean(axis=1, dtype=np.float64) for i in range(3)]
         a, b, c = (np.tanh(6.0 * f) * 0.5 + 0.5 for f in fields)  # sharp blotch edges
         p0, p1, p2, p3 = self.palette
         colour = (p0 * (1 - a)[:, None] + p1 * a[:, None]) * (1 - b)[:, None] + p2 * b[:, None]
