@@ -158,6 +158,11 @@ def run_pipeline(
             if on_stage:
                 on_stage(outcome)
             if item.name in (options.until, only):
+                # Later stages were not checked against these upstream outputs: forget their keys
+                # so that status does not call an out-of-date result current.
+                for later in names[names.index(item.name) + 1:]:
+                    record.keys.pop(later, None)
+                record.save(workdir)
                 break
     return outcomes
 

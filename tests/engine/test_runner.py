@@ -159,3 +159,12 @@ def test_sigkill_midway_leaves_nothing_done_and_rerun_completes(harness, tmp_pat
     assert ran == ["slow"]
     assert not list((harness.work / "slow").glob(".tmp-*"))
     assert (outcomes[2].folder / "done.txt").exists()
+
+
+def test_stopping_early_forgets_later_keys_so_status_is_not_stale(harness):
+    from capture2mesh.engine.runner import RunRecord
+
+    harness.run()
+    harness.run({"upper": {"suffix": "?"}}, until="upper")
+    keys = RunRecord.load(harness.work).keys
+    assert set(keys) == {"upper"}  # count and slow were computed from the old text
