@@ -10,11 +10,9 @@ from typing import Any
 import numpy as np
 
 from capture2mesh.capture.normalize import given_normalization, normalize_scene
+from capture2mesh.cameras import OPENCV_TO_OPENGL
 from capture2mesh.capture.plots import plot_cameras
 from capture2mesh.engine import Stage, StageContext, setting
-
-OPENCV_TO_OPENGL = np.diag([1.0, -1.0, -1.0, 1.0])
-
 
 @dataclass(frozen=True)
 class NormalizeParams:
@@ -61,6 +59,7 @@ class NormalizeStage(Stage):
         scale_mat = np.eye(4)  # unit → aligned world: x_a = r x_u + R c
         scale_mat[:3, :3] *= norm.radius
         scale_mat[:3, 3] = norm.rotation @ norm.centre
+        unit_centres = centres @ world_to_unit[:3, :3].T + world_to_unit[:3, 3]
         arrays = {}
         frames = []
         for i, (frame, matrix) in enumerate(zip(poses["frames"], cam_from_world)):
@@ -69,7 +68,7 @@ class NormalizeStage(Stage):
             arrays[f"world_mat_{i}"], arrays[f"scale_mat_{i}"] = world_mat, scale_mat
             camera_to_unit = np.eye(4)  # a rigid pose in unit coordinates (rotation stays orthonormal)
             camera_to_unit[:3, :3] = norm.rotation @ matrix[:, :3].T
-            camera_to_unit[:3, 3] = world_to_unit[:3, :3] @ centres[i] + world_to_unit[:3, 3]
+            camera_to_unit[:3, 3] = unit_centres[i]
             K = intrinsics[i]
             frames.append({"file_path": frame["file"], "fl_x": K[0, 0], "fl_y": K[1, 1], "cx": K[0, 2],
                            "cy": K[1, 2], "transform_matrix": (camera_to_unit @ OPENCV_TO_OPENGL).tolist()})
@@ -80,7 +79,6 @@ class NormalizeStage(Stage):
         shutil.copytree(ctx.input("poses", "images"), ctx.out / "images")
         unit_points = points @ world_to_unit[:3, :3].T + world_to_unit[:3, 3]
         np.savez(ctx.output("points_unit.npz"), xyz=unit_points, rgb=colours)
-        unit_centres = centres @ world_to_unit[:3, :3].T + world_to_unit[:3, 3]
         plot_cameras(ctx.output("cameras.png"), unit_centres, unit_points, colours)
         record = {
             "world_to_unit": world_to_unit.tolist(), "up_world": norm.up.tolist(), "up_unit": [0, 0, 1],

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from capture2mesh.cameras import OPENCV_TO_OPENGL
+
 
 def similarity(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     """Scale s, rotation R, translation t minimizing Σ |s R source_i + t − target_i|²."""
@@ -47,6 +49,5 @@ def pose_errors(truth_transforms: Path, estimated_transforms: Path) -> dict[str,
 def _camera_poses(path: Path) -> dict[str, np.ndarray]:
     """Camera-to-world matrices (OpenCV axes) of a nerfstudio transforms.json, by frame name."""
     data = json.loads(path.read_text())
-    opengl_to_opencv = np.diag([1.0, -1.0, -1.0, 1.0])
-    return {Path(f["file_path"]).stem: np.asarray(f["transform_matrix"]) @ opengl_to_opencv
+    return {Path(f["file_path"]).stem: np.asarray(f["transform_matrix"]) @ OPENCV_TO_OPENGL
             for f in data["frames"]}

@@ -13,10 +13,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from capture2mesh.cameras import OPENCV_TO_OPENGL as OPENGL_TO_OPENCV  # its own inverse
 from capture2mesh.errors import InputError
-
-OPENGL_TO_OPENCV = np.diag([1.0, -1.0, -1.0, 1.0])
-
 
 @dataclass
 class PosedImage:

@@ -10,8 +10,7 @@ import cv2
 import numpy as np
 import torch
 
-OPENGL_TO_OPENCV = np.diag([1.0, -1.0, -1.0, 1.0])
-
+from capture2mesh.cameras import OPENCV_TO_OPENGL as OPENGL_TO_OPENCV  # its own inverse
 
 @dataclass
 class View:

@@ -18,10 +18,8 @@ import cv2
 import numpy as np
 import trimesh
 
+from capture2mesh.cameras import OPENCV_TO_OPENGL
 from capture2mesh.synthetic.scene import ScenePart, build_scene, load_user_mesh, procedural_object_mesh
-
-OPENCV_TO_OPENGL = np.diag([1.0, -1.0, -1.0, 1.0])
-
 
 @dataclass
 class ExampleSpec:
