@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 import shutil
 import signal
 import traceback
@@ -20,11 +21,12 @@ from rich.table import Table
 
 from capture2mesh import __version__
 from capture2mesh.engine import params as params_mod
+from capture2mesh.engine.manifest import write_json_atomic
 from capture2mesh.engine.pipeline import load_preset, parse_overrides, presets
 from capture2mesh.engine.runner import (
     RunOptions, RunRecord, StageOutcome, run_pipeline, stage_status,
 )
-from capture2mesh.errors import EXIT_INTERRUPTED, EXIT_STAGE_FAILED, InputError, UserFacingError
+from capture2mesh.errors import EXIT_INTERRUPTED, EXIT_STAGE_FAILED, InputError, StageFailed, UserFacingError
 
 app = typer.Typer(
     name="capture2mesh",
@@ -118,6 +120,21 @@ def _print_outcome(session: Session) -> Callable[[StageOutcome], None]:
     return show
 
 
+def _on_stage(session: Session, summary: Optional[Path], header: dict) -> Callable[[StageOutcome], None]:
+    """Print each finished stage; with --summary also rewrite the summary file after each one, so
+    that it tells which stages finished even when a later one fails."""
+    show, finished = _print_outcome(session), []
+
+    def on_stage(outcome: StageOutcome) -> None:
+        show(outcome)
+        if summary is not None:
+            finished.append({"stage": outcome.name, "state": outcome.state, "key": outcome.key,
+                             "duration_s": outcome.manifest.get("duration_s"),
+                             "figures": outcome.manifest.get("figures", {})})
+            write_json_atomic(summary, dict(header, stages=finished))
+    return on_stage
+
+
 def brief_figures(figures: dict[str, Any], names: tuple[str, ...]) -> str:
     chosen = names or tuple(k for k, v in figures.items() if isinstance(v, (int, float, str)))
     return ", ".join(f"{k}={figures[k]}" for k in chosen if k in figures)
@@ -146,6 +163,7 @@ def run(
     from_stage: Optional[str] = typer.Option(None, "--from", help="Recompute this stage and every stage after it."),
     force: List[str] = typer.Option([], "--force", help="Recompute this stage (repeatable); later stages re-run only if its outputs changed."),
     threads: int = typer.Option(0, "--threads", help="Threads per stage (0 = all cores); never changes results."),
+    summary: Optional[Path] = typer.Option(None, "--summary", help="Also write a JSON summary of this run (per stage: cached or ran, key, duration, figures)."),
 ) -> None:
     """Run the whole pipeline on a capture, reusing every stage whose inputs did not change."""
     session: Session = ctx.obj
@@ -160,7 +178,8 @@ def run(
     record = RunRecord(source=str(input.resolve()), preset=preset_name, overrides=overrides)
     options = RunOptions(until=until, from_stage=from_stage, force=tuple(force), threads=threads,
                          show_progress=not session.quiet)
-    run_pipeline(configured, workdir, record, options, session.console, on_stage=_print_outcome(session))
+    run_pipeline(configured, workdir, record, options, session.console,
+                 on_stage=_on_stage(session, summary, {"workdir": str(workdir), "preset": preset_name}))
     if out is not None and until is None:
         stage, artifact = pipeline.products[out.suffix.lower()]
         produced = workdir / stage / record.keys[stage][:12] / artifact
@@ -321,6 +340,87 @@ def evaluate_mesh(
         table.add_row(key, f"{report['unmasked'][key]:.4f}", f"{masked[key]:.4f}" if key in masked else "")
     if "noise_percent" in report:
         table.add_row("Noise% (faces / area)", f"{report['noise_percent']:.2f} / {report['noise_percent_area']:.2f}", "")
+    session.console.print(table)
+
+
+@app.command()
+@_guarded
+def batch(
+    ctx: typer.Context,
+    folder: Path = typer.Argument(..., help="A folder of captures: videos, image folders, transforms.json or NeuS folders."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output folder: <name>.glb per capture, batch.json, work/."),
+    preset: Optional[str] = typer.Option(None, "--preset", "-p", help="Pipeline preset [default: full with a GPU, else preview]."),
+    set_: List[str] = typer.Option([], "--set", help="Override a parameter for every capture: STAGE.PARAM=VALUE (repeatable)."),
+    jobs: int = typer.Option(1, "--jobs", "-j", help="Captures processed at the same time."),
+    threads: int = typer.Option(0, "--threads", help="Threads per job [default: this machine's cores / jobs]."),
+    executor: str = typer.Option("local", "--executor", help="'local' (child processes here) or 'ray' (Ray tasks)."),
+    address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address (e.g. 'auto'); default: a local Ray instance."),
+    formats: str = typer.Option("glb", "--formats", help="Comma-separated product formats to write per capture."),
+) -> None:
+    """Process every capture in a folder; one failure never stops the others, and a re-run
+    resumes from each capture's stage cache."""
+    from capture2mesh.batch.discover import discover
+    from capture2mesh.batch.driver import BATCH_RECORD, BatchPlan, run_batch
+    from capture2mesh.batch.tasks import plan_segments
+
+    session: Session = ctx.obj
+    if jobs < 1 or threads < 0:
+        raise InputError("Bad --jobs or --threads.", "Use --jobs ≥ 1 and --threads ≥ 0.")
+    if executor not in ("local", "ray"):
+        raise InputError(f"Unknown executor '{executor}'.", "Use --executor local or --executor ray.")
+    captures = discover(folder, skip=(out,))
+    preset_name = preset or _default_preset()
+    pipeline = load_preset(preset_name)
+    overrides = parse_overrides(set_)
+    configured = pipeline.configure(overrides)
+    suffixes = [f".{f.strip().lower().lstrip('.')}" for f in formats.split(",") if f.strip()]
+    for suffix in suffixes:
+        _check_out(pipeline.products, Path(f"x{suffix}"), preset_name, configured[-1].name)
+    runner = _batch_executor(executor, address)
+    plan = BatchPlan(preset=preset_name, overrides=tuple(set_), products={s: pipeline.products[s] for s in suffixes},
+                     segments=plan_segments(configured, split_gpu_stages=runner.gpus > 0),
+                     threads=threads or max(1, (os.cpu_count() or 1) // jobs))
+    session.console.print(f"{len(captures)} captures, preset {preset_name}, {jobs} at a time, "
+                          f"{plan.threads} threads each, executor {runner.name}", highlight=False)
+    try:
+        results = run_batch(captures, plan, runner, out, jobs, on_result=_print_capture(session))
+    finally:
+        runner.close()
+    _batch_table(session, results)
+    session.console.print(f"batch record: {out / BATCH_RECORD}")
+    failed = [r.name for r in results if r.status != "done"]
+    if failed:
+        raise StageFailed(f"{len(failed)} of {len(results)} captures failed: {', '.join(failed)}.",
+                          f"See the errors above and each capture's log in {out / 'work'}/<name>/.")
+
+
+def _batch_executor(kind: str, address: Optional[str]):
+    from capture2mesh.batch.executors import LocalExecutor, RayExecutor, local_gpu_count
+
+    return RayExecutor(address) if kind == "ray" else LocalExecutor(local_gpu_count())
+
+
+def _print_capture(session: Session) -> Callable[[Any], None]:
+    def show(result: Any) -> None:
+        if result.status == "done":
+            ran = ", ".join(result.recomputed) or "nothing (all cached)"
+            session.console.print(f"[green]done[/green] [bold]{result.name}[/bold] ({result.seconds:.0f} s; "
+                                  f"computed: {ran}) → {', '.join(result.outputs)}", highlight=False)
+        elif result.status == "failed":
+            session.console.print(f"[red]failed[/red] [bold]{result.name}[/bold] at {result.failed_stage}: "
+                                  f"{result.error}", highlight=False, soft_wrap=True)
+    return show
+
+
+def _batch_table(session: Session, results: list) -> None:
+    table = Table(title="batch")
+    for column in ("capture", "status", "time", "posed", "faces", "error"):
+        table.add_column(column)
+    for result in results:
+        registered, total = result.figure("poses", "registered"), result.figure("poses", "total")
+        table.add_row(result.name, result.status, f"{result.seconds:.0f} s",
+                      f"{registered}/{total}" if registered is not None else "",
+                      str(result.figure("export", "faces") or ""), result.error or "")
     session.console.print(table)
 
 

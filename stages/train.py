@@ -58,6 +58,7 @@ class TrainStage(Stage):
     Params = TrainParams
     inputs = ("normalize",)
     outputs = ("model.pt", "train_config.json", "train_log.jsonl")
+    gpu = True
     key_figures = ("steps", "seconds", "samples_per_second", "psnr_holdout")
 
     def run(self, ctx: StageContext, params: TrainParams) -> dict[str, Any]:

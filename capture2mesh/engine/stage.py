@@ -27,6 +27,8 @@ class Stage(ABC):
     inputs: ClassVar[tuple[str, ...]] = ()
     outputs: ClassVar[tuple[str, ...]] = ()
     isolated: ClassVar[bool] = False
+    gpu: ClassVar[bool] = False
+    """Uses a whole GPU when one is present: a batch runs one such stage per GPU at a time."""
     key_figures: ClassVar[tuple[str, ...]] = ()
     """The figures shown in one-line summaries and the status table (all scalars when empty)."""
 

@@ -1,0 +1,67 @@
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+from capture2mesh.batch import executors
+from capture2mesh.batch.tasks import SegmentResult, SegmentTask, plan_segments
+from capture2mesh.engine.pipeline import load_preset
+
+
+def _task(tmp_path: Path, name: str) -> SegmentTask:
+    return SegmentTask(source=tmp_path / f"{name}.mp4", workdir=tmp_path / name, preset="preview",
+                       overrides=(), until="train", threads=1, log=tmp_path / f"{name}.log")
+
+
+def _recording_segment(spans: list, lock: threading.Lock):
+    def fake(task: SegmentTask, on_start=None) -> SegmentResult:
+        begin = time.monotonic()
+        time.sleep(0.2)
+        with lock:
+            spans.append((task.env.get("CUDA_VISIBLE_DEVICES"), begin, time.monotonic()))
+        return SegmentResult(0, [], None, 0.2)
+    return fake
+
+
+def _run_two_gpu_segments(monkeypatch, tmp_path, gpus: int) -> list:
+    spans: list = []
+    monkeypatch.setattr(executors, "run_segment", _recording_segment(spans, threading.Lock()))
+    executor = executors.LocalExecutor(gpus=gpus)
+    threads = [threading.Thread(target=executor.run, args=(_task(tmp_path, n), True)) for n in "ab"]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    return sorted(spans, key=lambda span: span[1])
+
+
+def test_one_training_per_gpu(monkeypatch, tmp_path):
+    (first, _, first_end), (second, second_begin, _) = _run_two_gpu_segments(monkeypatch, tmp_path, gpus=1)
+    assert first == second == "0"
+    assert second_begin >= first_end  # the second waited for the GPU
+
+
+def test_two_gpus_train_two_captures_at_once(monkeypatch, tmp_path):
+    (first, _, first_end), (second, second_begin, _) = _run_two_gpu_segments(monkeypatch, tmp_path, gpus=2)
+    assert {first, second} == {"0", "1"}
+    assert second_begin < first_end
+
+
+def test_cancelled_executor_starts_nothing(monkeypatch, tmp_path):
+    spans: list = []
+    monkeypatch.setattr(executors, "run_segment", _recording_segment(spans, threading.Lock()))
+    executor = executors.LocalExecutor(gpus=0)
+    executor.cancel()
+    result = executor.run(_task(tmp_path, "a"), False)
+    assert result.interrupted and spans == []
+
+
+def test_segments_split_around_the_gpu_stage_only_when_there_are_gpus():
+    configured = load_preset("preview").configure({})
+    assert [s.stages for s in plan_segments(configured, split_gpu_stages=False)] == [
+        tuple(item.name for item in configured)]
+    split = plan_segments(configured, split_gpu_stages=True)
+    assert [(s.stages, s.gpu) for s in split] == [
+        (("frames", "poses", "normalize"), False), (("train",), True),
+        (("extract", "cleanup", "export"), False)]
