@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 EXAMPLE := out/example-capture
 WORK := out/work
 
-.PHONY: setup run test test-fast bench bench-quick clean
+.PHONY: setup system-deps run test test-fast bench bench-quick clean
 
 setup: $(STAMP)
 
@@ -22,15 +22,28 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e ".[dev,ray]"
 	touch $(STAMP)
 
+# Real clients for the tests: Blender imports our GLBs, Chromium opens the run report. Debian's
+# Blender 3.4 glTF importer needs Debian's NumPy. Installed when missing and apt-get can (as root).
+SYSTEM_PACKAGES := blender python3-numpy chromium
+system-deps:
+	@missing=""; \
+	for pkg in $(SYSTEM_PACKAGES); do dpkg -s $$pkg >/dev/null 2>&1 || missing="$$missing $$pkg"; done; \
+	if [ -n "$$missing" ]; then \
+		echo "installing Debian packages:$$missing"; \
+		(DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null 2>&1 || \
+		 (apt-get update -qq >/dev/null 2>&1 && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null 2>&1)) || \
+		echo "could not install$$missing: the tests that need them are skipped"; \
+	fi
+
 run: setup
 	$(BIN)/capture2mesh example $(EXAMPLE)
 	$(BIN)/capture2mesh run $(EXAMPLE)/video.mp4 --work $(WORK) --out out/example.glb
 	$(BIN)/capture2mesh status --work $(WORK)
 
-test: setup
+test: setup system-deps
 	$(BIN)/python -m pytest tests
 
-test-fast: setup
+test-fast: setup system-deps
 	$(BIN)/python -m pytest tests -m "not slow"
 
 # The poses benchmark compares against Debian's COLMAP 3.8 CLI; it is skipped where none can be installed.

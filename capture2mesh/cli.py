@@ -140,6 +140,14 @@ def brief_figures(figures: dict[str, Any], names: tuple[str, ...]) -> str:
     return ", ".join(f"{k}={figures[k]}" for k in chosen if k in figures)
 
 
+def _targets(out: Optional[Path], formats: Optional[str]) -> list[Path]:
+    if formats is None:
+        return [out] if out is not None else []
+    if out is None:
+        raise InputError("--formats needs --out to name the files.", "Add e.g. --out toy.glb --formats glb,usdz.")
+    return [out.with_suffix(f".{f.strip().lower().lstrip('.')}") for f in formats.split(",") if f.strip()]
+
+
 def _check_out(pipeline_products: dict, out: Optional[Path], preset: str, last_stage: str) -> None:
     if out is not None and out.suffix.lower() not in pipeline_products:
         offered = ", ".join(sorted(pipeline_products)) or "none yet"
@@ -163,6 +171,7 @@ def run(
     from_stage: Optional[str] = typer.Option(None, "--from", help="Recompute this stage and every stage after it."),
     force: List[str] = typer.Option([], "--force", help="Recompute this stage (repeatable); later stages re-run only if its outputs changed."),
     threads: int = typer.Option(0, "--threads", help="Threads per stage (0 = all cores); never changes results."),
+    formats: Optional[str] = typer.Option(None, "--formats", help="Several formats at once, e.g. glb,usdz,ply,obj: written beside --out with those suffixes."),
     summary: Optional[Path] = typer.Option(None, "--summary", help="Also write a JSON summary of this run (per stage: cached or ran, key, duration, figures)."),
 ) -> None:
     """Run the whole pipeline on a capture, reusing every stage whose inputs did not change."""
@@ -173,19 +182,21 @@ def run(
     pipeline = load_preset(preset_name)
     overrides = parse_overrides(set_)
     configured = pipeline.configure(overrides)
-    _check_out(pipeline.products, out, preset_name, configured[-1].name)
+    targets = _targets(out, formats)
+    for target in targets:
+        _check_out(pipeline.products, target, preset_name, configured[-1].name)
     workdir = work or Path("capture2mesh-work") / input.stem
     record = RunRecord(source=str(input.resolve()), preset=preset_name, overrides=overrides)
     options = RunOptions(until=until, from_stage=from_stage, force=tuple(force), threads=threads,
                          show_progress=not session.quiet)
     run_pipeline(configured, workdir, record, options, session.console,
                  on_stage=_on_stage(session, summary, {"workdir": str(workdir), "preset": preset_name}))
-    if out is not None and until is None:
-        stage, artifact = pipeline.products[out.suffix.lower()]
+    for target in targets if until is None else []:
+        stage, artifact = pipeline.products[target.suffix.lower()]
         produced = workdir / stage / record.keys[stage][:12] / artifact
-        out.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(produced, out)
-        session.console.print(f"[bold green]wrote[/bold green] {out}")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(produced, target)
+        session.console.print(f"[bold green]wrote[/bold green] {target}")
     session.console.print(f"work directory: {workdir}  (see `capture2mesh status --work {workdir}`)")
 
 

@@ -1,6 +1,7 @@
 """full: sized for one GPU (the default when CUDA is available)."""
 
 from capture2mesh.engine import Pipeline, Step
+from capture2mesh.stages.bake import BakeStage
 from capture2mesh.stages.cleanup import CleanupStage
 from capture2mesh.stages.export import ExportStage
 from capture2mesh.stages.extract import ExtractStage
@@ -23,7 +24,8 @@ PIPELINE = Pipeline(
         }),
         Step(ExtractStage, {"resolution": 512}),
         Step(CleanupStage, {"detail": "full"}),
+        Step(BakeStage, {"texture_size": 2048}),
         Step(ExportStage),
     ),
-    products={".glb": ("export", "model.glb"), ".ply": ("export", "model.ply"), ".obj": ("export", "model.obj")},
+    products={".glb": ("export", "model.glb"), ".usdz": ("export", "model.usdz"), ".ply": ("export", "model.ply"), ".obj": ("export", "model.obj")},
 )

@@ -1,6 +1,7 @@
 """preview: sized for a 2-core CPU (the default without a GPU)."""
 
 from capture2mesh.engine import Pipeline, Step
+from capture2mesh.stages.bake import BakeStage
 from capture2mesh.stages.cleanup import CleanupStage
 from capture2mesh.stages.export import ExportStage
 from capture2mesh.stages.extract import ExtractStage
@@ -19,7 +20,8 @@ PIPELINE = Pipeline(
         Step(TrainStage),
         Step(ExtractStage, {"resolution": 256}),
         Step(CleanupStage, {"detail": "preview"}),
+        Step(BakeStage, {"texture_size": 1024}),
         Step(ExportStage),
     ),
-    products={".glb": ("export", "model.glb"), ".ply": ("export", "model.ply"), ".obj": ("export", "model.obj")},
+    products={".glb": ("export", "model.glb"), ".usdz": ("export", "model.usdz"), ".ply": ("export", "model.ply"), ".obj": ("export", "model.obj")},
 )

@@ -1,4 +1,5 @@
-"""export: the cleaned mesh for Blender and headsets — GLB (+Y up, normals, colours), PLY, OBJ."""
+"""export: the baked mesh for Blender and headsets — GLB and USDZ (+Y up, normals, albedo texture
+or vertex colours), PLY and OBJ with vertex colours."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from capture2mesh.engine import Stage, StageContext, setting
+from capture2mesh.errors import StageFailed
 
 
 @dataclass(frozen=True)
@@ -16,25 +18,31 @@ class ExportParams:
 
 class ExportStage(Stage):
     name = "export"
-    version = "1"
-    summary = "Write GLB, PLY and OBJ: +Y up, standing on y = 0, metres when the size is known."
+    version = "2"
+    summary = "Write GLB, USDZ, PLY and OBJ: +Y up, standing on y = 0, metres when the size is known."
     Params = ExportParams
-    inputs = ("cleanup", "normalize")
-    outputs = ("model.glb", "model.ply", "model.obj")
-    key_figures = ("faces", "unit")
+    inputs = ("bake", "normalize")
+    outputs = ("model.glb", "model.usdz", "model.ply", "model.obj")
+    key_figures = ("faces", "unit", "textured")
 
     def run(self, ctx: StageContext, params: ExportParams) -> dict[str, Any]:
-        import trimesh
+        from capture2mesh.mesh.export import load_baked, to_export_frame, vertex_coloured, write
+        from capture2mesh.mesh.usdz import validation_errors, write_usdz
 
-        from capture2mesh.mesh.export import to_export_frame, write
-
-        mesh = trimesh.load(ctx.input("cleanup", "mesh.ply"), process=False)
+        mesh, colours = load_baked(ctx.input("bake", "mesh.npz"), ctx.input("bake", "texture/albedo.png"))
         normalization = json.loads(ctx.input("normalize", "normalization.json").read_text())
         height_m = params.known_height_m or normalization.get("known_length_m") or 0.0
         height_unit = float(mesh.extents[2])  # z is up in the unit sphere
         metres_per_unit = height_m / height_unit if height_m and height_unit > 0 else None
         exported = to_export_frame(mesh, metres_per_unit)
-        for name in self.outputs:
-            write(exported, ctx.output(name))
+        write(exported, ctx.output("model.glb"))
+        write_usdz(exported, ctx.output("model.usdz"), metres_per_unit)
+        errors = validation_errors(ctx.output("model.usdz"))
+        if errors:
+            raise StageFailed(f"The USDZ does not validate: {'; '.join(errors)}.", "This is a bug; please report it.")
+        plain = vertex_coloured(exported, colours)
+        for name in ("model.ply", "model.obj"):
+            write(plain, ctx.output(name))
         return {"faces": int(len(exported.faces)), "unit": "metres" if metres_per_unit else "capture radius",
+                "textured": exported.visual.kind == "texture", "usdz_validation_errors": 0,
                 "extents": [round(float(v), 4) for v in exported.extents]}

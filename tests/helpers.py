@@ -24,3 +24,14 @@ def folder_from(folder: Path, images_bgr: list[np.ndarray], suffix: str = ".png"
     for i, image in enumerate(images_bgr):
         cv2.imwrite(str(folder / f"img_{i:03d}{suffix}"), image)
     return folder
+
+
+def glb_vertex_colours(path):
+    """The one mesh of a GLB and its COLOR_0 (trimesh keeps COLOR_0 as a vertex attribute when
+    the primitive has a material, as our vertex-coloured GLBs do)."""
+    import trimesh
+
+    mesh = next(iter(trimesh.load(path).geometry.values()))
+    if mesh.visual.kind == "vertex":
+        return mesh, np.asarray(mesh.visual.vertex_colors)
+    return mesh, np.asarray(mesh.visual.vertex_attributes["color"])

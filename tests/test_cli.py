@@ -65,7 +65,7 @@ def test_run_status_json_and_stage_rerun(tiny_example, tmp_path):
     data = json.loads(status.output)
     assert set(data) == {"workdir", "preset", "source", "stages"}
     assert [row["stage"] for row in data["stages"]] == [
-        "frames", "poses", "normalize", "train", "extract", "cleanup", "export"]
+        "frames", "poses", "normalize", "train", "extract", "cleanup", "bake", "export"]
     assert {row["state"] for row in data["stages"][1:]} == {"NOT_RUN"}
     row = data["stages"][0]
     assert {"stage", "version", "key", "state", "duration_s", "folder", "figures"} <= set(row)

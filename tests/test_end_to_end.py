@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 
 from capture2mesh.capture.alignment import pose_errors
 from capture2mesh.cli import app
+from capture2mesh.mesh.usdz import validation_errors
 from tests.conftest import requires_shared
 
 runner = CliRunner()
@@ -60,13 +61,17 @@ def test_example_capture_becomes_a_glb(default_example, tmp_path):
     """The whole pipeline, as `make run` runs it, with a shortened training."""
     out = tmp_path / "toy.glb"
     result = runner.invoke(app, ["run", str(default_example / "video.mp4"), "--work", str(tmp_path / "work"),
-                                 "--out", str(out), "--set", "train.steps=200"])
+                                 "--out", str(out), "--formats", "glb,usdz", "--set", "train.steps=200"])
     assert result.exit_code == 0, result.output
     scene = trimesh.load(out)
     mesh = next(iter(scene.geometry.values()))
     assert 1000 < len(mesh.faces) <= 25_000 * 1.05  # the preview detail budget
     assert abs(mesh.bounds[0][1]) < 1e-6  # +Y up, standing on y = 0
-    assert mesh.visual.kind == "vertex" and np.ptp(np.asarray(mesh.visual.vertex_colors)[:, :3]) > 20
+    assert mesh.visual.kind == "texture"
+    albedo = np.asarray(mesh.visual.material.baseColorTexture.convert("RGB"))
+    covered = albedo.reshape(-1, 3)[albedo.reshape(-1, 3).sum(axis=1) > 0]
+    assert len(covered) > 0.3 * albedo.shape[0] * albedo.shape[1] and covered.std(axis=0).max() > 5
+    assert validation_errors(tmp_path / "toy.usdz") == []
 
 
 def _watch_video(tmp_path: Path, portrait_hevc: bool) -> Path:

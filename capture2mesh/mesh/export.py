@@ -1,7 +1,10 @@
-"""Export for Blender and headsets: +Y up, standing on y = 0, metres when known; GLB/PLY/OBJ."""
+"""Export for Blender and headsets: +Y up, standing on y = 0, metres when known; GLB/PLY/OBJ
+(USDZ: usdz.py)."""
 
 from __future__ import annotations
 
+import json
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +17,31 @@ Z_UP_TO_Y_UP = np.array([[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]
 def srgb_to_linear(srgb: np.ndarray) -> np.ndarray:
     srgb = np.asarray(srgb, dtype=np.float64)
     return np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4)
+
+
+def load_baked(mesh_npz: Path, albedo: Path) -> tuple[trimesh.Trimesh, np.ndarray]:
+    """The bake stage's mesh (textured when the bake made an atlas, else with vertex colours) and
+    its vertex colours (RGBA uint8), which PLY and OBJ carry instead of the texture."""
+    from PIL import Image
+
+    data = np.load(mesh_npz)
+    colours = np.hstack([data["colours"], np.full((len(data["colours"]), 1), 255)]).astype(np.uint8)
+    if len(data["uvs"]) and albedo.is_file():
+        material = trimesh.visual.material.PBRMaterial(
+            baseColorTexture=Image.open(albedo).convert("RGB"), baseColorFactor=[255, 255, 255, 255],
+            metallicFactor=0.0, roughnessFactor=0.8)
+        visual = trimesh.visual.TextureVisuals(uv=data["uvs"], material=material)
+        mesh = trimesh.Trimesh(data["vertices"], data["faces"], visual=visual, process=False)
+    else:
+        mesh = trimesh.Trimesh(data["vertices"], data["faces"], vertex_colors=colours, process=False)
+    return mesh, colours
+
+
+def vertex_coloured(mesh: trimesh.Trimesh, colours: np.ndarray) -> trimesh.Trimesh:
+    """The same geometry with vertex colours only (for PLY/OBJ, which carry no PBR material)."""
+    if mesh.visual.kind == "vertex":
+        return mesh
+    return trimesh.Trimesh(mesh.vertices, mesh.faces, vertex_colors=colours, process=False)
 
 
 def to_export_frame(mesh: trimesh.Trimesh, metres_per_unit: float | None) -> trimesh.Trimesh:
@@ -42,4 +70,22 @@ def write(mesh: trimesh.Trimesh, path: Path) -> None:
         alpha = np.full((len(linear), 1), 255, np.uint8)
         glb.visual = trimesh.visual.ColorVisuals(glb, vertex_colors=np.hstack([linear, alpha]))
     data = trimesh.exchange.gltf.export_glb(trimesh.Scene(glb), include_normals=True)
-    path.write_bytes(data)
+    path.write_bytes(_with_white_material(data) if mesh.visual.kind == "vertex" else data)
+
+
+def _with_white_material(glb: bytes) -> bytes:
+    """Give material-less primitives a white, rough PBR material. glTF multiplies COLOR_0 by the
+    base colour, but clients such as Blender only wire vertex colours into a material that exists."""
+    json_length = struct.unpack_from("<I", glb, 12)[0]
+    document = json.loads(glb[20:20 + json_length])
+    rest = glb[20 + json_length:]  # the binary chunk, untouched
+    materials = document.setdefault("materials", [])
+    materials.append({"name": "vertex_colours", "pbrMetallicRoughness": {
+        "baseColorFactor": [1.0, 1.0, 1.0, 1.0], "metallicFactor": 0.0, "roughnessFactor": 0.8}})
+    for mesh in document.get("meshes", []):
+        for primitive in mesh["primitives"]:
+            primitive.setdefault("material", len(materials) - 1)
+    encoded = json.dumps(document, separators=(",", ":")).encode()
+    encoded += b" " * (-len(encoded) % 4)  # chunks are 4-byte aligned, JSON padded with spaces
+    chunk = struct.pack("<II", len(encoded), 0x4E4F534A) + encoded
+    return struct.pack("<III", 0x46546C67, 2, 12 + len(chunk) + len(rest)) + chunk + rest

@@ -64,4 +64,4 @@ def test_segments_split_around_the_gpu_stage_only_when_there_are_gpus():
     split = plan_segments(configured, split_gpu_stages=True)
     assert [(s.stages, s.gpu) for s in split] == [
         (("frames", "poses", "normalize"), False), (("train",), True),
-        (("extract", "cleanup", "export"), False)]
+        (("extract", "cleanup", "bake", "export"), False)]

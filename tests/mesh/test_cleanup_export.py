@@ -6,6 +6,7 @@ import trimesh
 
 from capture2mesh.mesh.cleanup import DETAIL_BUDGETS, isolate_object, repair_and_decimate
 from capture2mesh.mesh.export import srgb_to_linear, to_export_frame, write
+from tests.helpers import glb_vertex_colours
 
 
 def coloured_sphere(subdivisions=6, radius=0.4, centre=(0, 0, 0.1)) -> trimesh.Trimesh:
@@ -51,13 +52,13 @@ def test_glb_is_y_up_on_the_ground_with_normals_and_linear_colours(tmp_path):
     exported = to_export_frame(mesh, metres_per_unit=0.25)
     path = tmp_path / "toy.glb"
     write(exported, path)
-    scene = trimesh.load(path)
-    loaded = next(iter(scene.geometry.values()))
+    loaded, colours = glb_vertex_colours(path)
     assert abs(loaded.bounds[0][1]) < 1e-6  # standing on y = 0
     assert np.isclose(loaded.extents[1], 0.8 * 0.25, rtol=0.02)  # metres
     assert "vertex_normals" in loaded._cache or loaded.vertex_normals.shape == loaded.vertices.shape
     top = loaded.vertices[:, 1] > 0.75 * loaded.bounds[1][1]
-    red = np.asarray(loaded.visual.vertex_colors)[top, 0]
+    red = colours[top, 0]
     assert np.all(np.abs(red.astype(int) - round(srgb_to_linear(220 / 255) * 255)) <= 1)
     with open(path, "rb") as handle:
-        assert b"NORMAL" in handle.read()
+        content = handle.read()
+    assert b"NORMAL" in content and b"COLOR_0" in content and b'"baseColorFactor":[1.0,1.0,1.0,1.0]' in content
