@@ -22,6 +22,7 @@ from rich.table import Table
 from capture2mesh import __version__
 from capture2mesh.engine import params as params_mod
 from capture2mesh.engine.manifest import write_json_atomic
+from capture2mesh.engine.report import REPORT, write_report
 from capture2mesh.engine.pipeline import load_preset, parse_overrides, presets
 from capture2mesh.engine.runner import (
     RunOptions, RunRecord, StageOutcome, run_pipeline, stage_status,
@@ -189,14 +190,19 @@ def run(
     record = RunRecord(source=str(input.resolve()), preset=preset_name, overrides=overrides)
     options = RunOptions(until=until, from_stage=from_stage, force=tuple(force), threads=threads,
                          show_progress=not session.quiet)
-    run_pipeline(configured, workdir, record, options, session.console,
-                 on_stage=_on_stage(session, summary, {"workdir": str(workdir), "preset": preset_name}))
+    try:
+        run_pipeline(configured, workdir, record, options, session.console,
+                     on_stage=_on_stage(session, summary, {"workdir": str(workdir), "preset": preset_name}))
+    finally:
+        report = _write_report(session, workdir, configured, record)
     for target in targets if until is None else []:
         stage, artifact = pipeline.products[target.suffix.lower()]
         produced = workdir / stage / record.keys[stage][:12] / artifact
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(produced, target)
         session.console.print(f"[bold green]wrote[/bold green] {target}")
+    if report is not None:
+        session.console.print(f"report: {report}")
     session.console.print(f"work directory: {workdir}  (see `capture2mesh status --work {workdir}`)")
 
 
@@ -218,7 +224,12 @@ def stage(
     configured = load_preset(record.preset).configure(merged)
     record.overrides = merged
     options = RunOptions(threads=threads, show_progress=not session.quiet)
-    run_pipeline(configured, work, record, options, session.console, on_stage=_print_outcome(session), only=name)
+    try:
+        run_pipeline(configured, work, record, options, session.console, on_stage=_print_outcome(session), only=name)
+    finally:
+        report = _write_report(session, work, configured, record)
+    if report is not None:
+        session.console.print(f"report: {report}")
 
 
 @app.command()
@@ -236,7 +247,7 @@ def status(
     stage_types = {item.name: item.stage for item in configured}
     if as_json:
         typer.echo(json.dumps({"workdir": str(work), "preset": record.preset, "source": record.source,
-                               "stages": rows}, indent=2, default=str))
+                               "stages": rows, "report": str(work / REPORT) if (work / REPORT).exists() else None}, indent=2, default=str))
         return
     table = Table(title=f"{work} (preset {record.preset})")
     for column in ("stage", "state", "key", "duration", "peak MB", "figures"):
@@ -247,6 +258,20 @@ def status(
         table.add_row(row["stage"], row["state"], (row["key"] or "")[:12], duration,
                       str(row.get("peak_rss_mb") or ""), figures)
     session.console.print(table)
+    if (work / REPORT).exists():
+        session.console.print(f"report: {work / REPORT}")
+
+
+def _write_report(session: Session, workdir: Path, configured: list, record: RunRecord) -> Optional[Path]:
+    """Rewrite the work directory's report.html; a report that cannot be written is a warning."""
+    if not (workdir / "run.json").exists():
+        return None
+    try:
+        return write_report(workdir, configured, stage_status(workdir, configured, record), record.source,
+                            record.preset)
+    except Exception as error:  # the report must never hide the run's own result
+        Console(stderr=True).print(f"[yellow]warning[/yellow] report.html not written: {error}", highlight=False)
+        return None
 
 
 @app.command("pipelines")

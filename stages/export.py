@@ -5,9 +5,13 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from capture2mesh.engine import Stage, StageContext, setting
+from capture2mesh.engine.report import Section, image, table
 from capture2mesh.errors import StageFailed
 
 
@@ -46,3 +50,18 @@ class ExportStage(Stage):
         return {"faces": int(len(exported.faces)), "unit": "metres" if metres_per_unit else "capture radius",
                 "textured": exported.visual.kind == "texture", "usdz_validation_errors": 0,
                 "extents": [round(float(v), 4) for v in exported.extents]}
+
+    def report(self, folder: Path, figures: dict[str, Any]) -> list[Section]:
+        import trimesh
+
+        from capture2mesh.mesh.preview import png, render_views
+
+        mesh = trimesh.load(folder / "model.ply", process=False)
+        components = len(trimesh.graph.connected_components(mesh.face_adjacency, nodes=np.arange(len(mesh.faces))))
+        pictures = "".join(image(png(normal), alt="normals", caption="normals") +
+                           image(png(colour), alt="colour", caption="colour") for normal, colour in render_views(mesh))
+        unit = "m" if figures.get("unit") == "metres" else "capture radii"
+        rows = [("faces", len(mesh.faces)), ("vertices", len(mesh.vertices)), ("components", components),
+                ("watertight", mesh.is_watertight), ("textured", figures.get("textured")),
+                ("size (x, y up, z)", " × ".join(f"{v:.3f}" for v in mesh.extents) + f" {unit}")]
+        return [Section("Result", f'<div class="grid">{pictures}</div>' + table(rows, ("mesh", "value")))]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import cv2
@@ -12,6 +13,7 @@ import numpy as np
 from capture2mesh.capture import frames as capture
 from capture2mesh.capture import importers
 from capture2mesh.engine import SOURCE, Stage, StageContext, runtime, setting
+from capture2mesh.engine.report import Section, image_file
 from capture2mesh.errors import InputError
 
 
@@ -140,3 +142,7 @@ class FramesStage(Stage):
                 "kept": len(kept), "skipped_missing": len(posed.skipped),
                 "masks": sum(1 for item in posed.images if item.mask is not None),
                 "size": [kept[0].shape[1], kept[0].shape[0]]}
+
+    def report(self, folder: Path, figures: dict[str, Any]) -> list[Section]:
+        kept = f"{figures.get('kept')} frames kept of {figures.get('source_frames')}"
+        return [Section("Kept frames", f"<p>{kept}</p>" + image_file(folder / "contact_sheet.jpg", "kept frames"))]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -13,6 +14,7 @@ from capture2mesh.capture.normalize import given_normalization, normalize_scene
 from capture2mesh.cameras import OPENCV_TO_OPENGL
 from capture2mesh.capture.plots import plot_cameras
 from capture2mesh.engine import Stage, StageContext, setting
+from capture2mesh.engine.report import Section, image_file
 
 @dataclass(frozen=True)
 class NormalizeParams:
@@ -96,3 +98,8 @@ class NormalizeStage(Stage):
             "object_points": norm.object_points,
             "sparse_points_inside_unit_sphere": int(inside.sum()),
         }
+
+    def report(self, folder: Path, figures: dict[str, Any]) -> list[Section]:
+        text = (f"<p>{figures.get('cameras')} cameras; sparse points inside the unit sphere: "
+                f"{figures.get('sparse_points_inside_unit_sphere')}; ground found: {figures.get('ground_found')}</p>")
+        return [Section("Cameras, sparse points and the unit sphere", text + image_file(folder / "cameras.png", "cameras"))]

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any, Literal
 
 from capture2mesh.engine import Stage, StageContext, runtime, setting
+from capture2mesh.engine.report import Section, image, table
 from capture2mesh.neural.config import FieldConfig, GridConfig, HiNeusConfig, RenderConfig, TrainConfig
 
 
@@ -86,3 +88,11 @@ class TrainStage(Stage):
                 "samples_per_second": result.samples_per_second, "psnr_holdout": result.psnr_holdout,
                 "holdout_views": result.holdout_views, "inv_s": round(result.inv_s, 2),
                 "final_losses": result.losses, "resumed_from_step": result.resumed_from}
+
+    def report(self, folder: Path, figures: dict[str, Any]) -> list[Section]:
+        from capture2mesh.neural.plots import training_curves_png
+
+        rows = [(k, figures[k]) for k in ("steps", "seconds", "samples_per_second", "psnr_holdout", "inv_s", "device")
+                if k in figures]
+        return [Section("Training", image(training_curves_png(folder / "train_log.jsonl"), alt="training curves")
+                        + table(rows, ("figure", "value")))]

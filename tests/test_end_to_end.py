@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 from capture2mesh.capture.alignment import pose_errors
 from capture2mesh.cli import app
 from capture2mesh.mesh.usdz import validation_errors
+from tests.clients.browser import ARTIFACTS, CHROMIUM, images_loaded
 from tests.conftest import requires_shared
 
 runner = CliRunner()
@@ -72,6 +73,13 @@ def test_example_capture_becomes_a_glb(default_example, tmp_path):
     covered = albedo.reshape(-1, 3)[albedo.reshape(-1, 3).sum(axis=1) > 0]
     assert len(covered) > 0.3 * albedo.shape[0] * albedo.shape[1] and covered.std(axis=0).max() > 5
     assert validation_errors(tmp_path / "toy.usdz") == []
+    report = tmp_path / "work" / "report.html"
+    assert "report:" in result.output and report.is_file()
+    if CHROMIUM is None:
+        pytest.skip("Debian's chromium is not installed (`make system-deps`)")
+    loaded, total = images_loaded(report, "example-report.png")
+    assert loaded == total >= 11  # frames, cameras, curves, 4 × (normals, colour)
+    assert (ARTIFACTS / "example-report.png").stat().st_size > 50_000
 
 
 def _watch_video(tmp_path: Path, portrait_hevc: bool) -> Path:

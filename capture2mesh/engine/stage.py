@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Any, ClassVar
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from capture2mesh.engine.context import StageContext
+
+if TYPE_CHECKING:
+    from capture2mesh.engine.report import Section
 
 SOURCE = "source"
 """The input name of the user's capture (a video, or a folder of images)."""
@@ -35,3 +39,7 @@ class Stage(ABC):
     @abstractmethod
     def run(self, ctx: StageContext, params: Any) -> dict[str, Any]:
         """Write the promised outputs under `ctx.out` and return figures for the manifest."""
+
+    def report(self, folder: Path, figures: dict[str, Any]) -> list["Section"]:
+        """Sections for the run's report.html, drawn from this stage's finished outputs in `folder`."""
+        return []

@@ -41,7 +41,9 @@ def vertex_coloured(mesh: trimesh.Trimesh, colours: np.ndarray) -> trimesh.Trime
     """The same geometry with vertex colours only (for PLY/OBJ, which carry no PBR material)."""
     if mesh.visual.kind == "vertex":
         return mesh
-    return trimesh.Trimesh(mesh.vertices, mesh.faces, vertex_colors=colours, process=False)
+    plain = trimesh.Trimesh(mesh.vertices, mesh.faces, vertex_colors=colours, process=False)
+    plain.merge_vertices()  # the atlas split vertices along chart seams; without UVs they are one again
+    return plain
 
 
 def to_export_frame(mesh: trimesh.Trimesh, metres_per_unit: float | None) -> trimesh.Trimesh:
