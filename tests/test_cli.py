@@ -3,6 +3,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
@@ -63,7 +64,8 @@ def test_run_status_json_and_stage_rerun(tiny_example, tmp_path):
     assert result.exit_code == 0, result.output
     status = runner.invoke(app, ["status", "--work", str(work), "--json"])
     data = json.loads(status.output)
-    assert set(data) == {"workdir", "preset", "source", "stages"}
+    assert set(data) == {"workdir", "preset", "source", "stages", "report"}
+    assert data["report"] and Path(data["report"]).is_file()  # written even by a run that stops early
     assert [row["stage"] for row in data["stages"]] == [
         "frames", "poses", "normalize", "train", "extract", "cleanup", "bake", "export"]
     assert {row["state"] for row in data["stages"][1:]} == {"NOT_RUN"}
