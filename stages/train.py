@@ -15,6 +15,9 @@ from capture2mesh.neural.config import FieldConfig, GridConfig, HiNeusConfig, Re
 @dataclass(frozen=True)
 class TrainParams:
     backbone: Literal["ngp", "neus"] = setting("ngp", "ngp: grid encoding + small MLPs; neus: NeuS's 8×256 MLP.")
+    gradient: Literal["numerical", "analytic"] = setting(
+        "numerical", "∇f by finite differences on 4 taps (fast compiled grid on the CPU) or by autograd (double backward).")
+    activation: Literal["relu", "softplus"] = setting("relu", "SDF-network activation (softplus for analytic gradients).")
     steps: int = setting(600, "Optimization steps.")
     rays_per_step: int = setting(512, "Rays per step, drawn across all training views.")
     learning_rate: float = setting(0.01, "Adam learning rate (warm-up, then cosine decay).")
@@ -42,7 +45,7 @@ def train_config(params: TrainParams) -> TrainConfig:
     return replace(
         base, steps=params.steps, rays_per_step=params.rays_per_step, learning_rate=params.learning_rate,
         w_eikonal=params.w_eikonal, seed=params.seed, image_max_side=params.image_max_side,
-        model=FieldConfig(backbone=params.backbone, grid=GridConfig(
+        model=FieldConfig(backbone=params.backbone, gradient=params.gradient, activation=params.activation, grid=GridConfig(
             levels=params.grid_levels, log2_table=params.grid_log2_table,
             max_resolution=params.grid_max_resolution)),
         render=RenderConfig(coarse_samples=params.coarse_samples, fine_samples=params.fine_samples,
@@ -55,7 +58,7 @@ def train_config(params: TrainParams) -> TrainConfig:
 
 class TrainStage(Stage):
     name = "train"
-    version = "1"
+    version = "2"
     summary = "Train the SDF and colour fields with Hi-NeuS (no masks)."
     Params = TrainParams
     inputs = ("normalize",)
@@ -66,7 +69,7 @@ class TrainStage(Stage):
     def run(self, ctx: StageContext, params: TrainParams) -> dict[str, Any]:
         import torch
 
-        from capture2mesh.neural.device import resolve_device
+        from capture2mesh.neural.device import flush_denormals, resolve_device
         from capture2mesh.neural.train import config_dict, train
 
         if params.threads:
@@ -79,7 +82,8 @@ class TrainStage(Stage):
             def on_step(step: int, terms: dict) -> None:
                 bar.advance(note=f"loss {terms['loss']:.4f} psnr {terms['psnr']:.1f} inv_s {terms['inv_s']:.0f}")
 
-            fields, result = train(ctx.input("normalize"), ctx.resume_dir, config, device, on_step)
+            with flush_denormals(device):
+                fields, result = train(ctx.input("normalize"), ctx.resume_dir, config, device, on_step)
         torch.save({"fields": fields.state_dict()}, ctx.output("model.pt"))
         ctx.output("train_config.json").write_text(json.dumps(config_dict(config), indent=2))
         log = ctx.resume_dir / "train_log.jsonl"

@@ -14,6 +14,8 @@ class GridConfig:
     """Hash-table size per level (2^n entries); coarse levels that fit are indexed densely."""
     base_resolution: int = 16
     max_resolution: int = 512
+    native: bool = True
+    """On the CPU, use the compiled kernel (native/grid.c) where no position gradient is needed."""
 
 
 @dataclass(frozen=True)
@@ -31,6 +33,17 @@ class FieldConfig:
     view_frequencies: int = 4
     background_hidden: int = 64
     grid: GridConfig = field(default_factory=GridConfig)
+    gradient: Literal["analytic", "numerical"] = "analytic"
+    """∇f by autograd (double backward for the eikonal term) or by finite differences on four
+    tetrahedron taps (Neuralangelo): no position gradient, so the grid runs on the fast kernel."""
+    numerical_step: float = 0.0
+    """Finite-difference step in unit-sphere units; 0: one finest grid cell (2 / max_resolution)."""
+    activation: Literal["softplus", "relu"] = "softplus"
+    """Hidden activation of the SDF network: softplus(β=100) (smooth second derivatives, for the
+    analytic eikonal) or ReLU (cheaper; enough when derivatives are taken numerically)."""
+    laplacian: bool = False
+    """Numerical gradients: also evaluate the centre point, for Δf (curvature loss). Without it the
+    SDF is the mean of the four taps (off by h²Δf/2, ≈ 1e-4 at the default step)."""
 
 
 @dataclass(frozen=True)

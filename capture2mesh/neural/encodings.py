@@ -8,6 +8,7 @@ import torch
 from torch import nn
 
 from capture2mesh.neural.config import GridConfig
+from capture2mesh.neural.native import grid as native_grid
 
 _PRIMES = (1, 2654435761, 805459861)  # instant-ngp's spatial hash
 
@@ -30,9 +31,24 @@ class GridEncoding(nn.Module):
         corners = torch.tensor([[i >> 2 & 1, i >> 1 & 1, i & 1] for i in range(8)])
         self.register_buffer("corners", corners, persistent=False)
         self.output_dim = config.levels * config.features
+        self._meta: native_grid.GridMeta | None = None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x: (N, 3) in [0, 1] → (N, levels × features)."""
+        """x: (N, 3) in [0, 1) → (N, levels × features)."""
+        if self.config.native and x.device.type == "cpu" and not x.requires_grad and x.dtype == torch.float32:
+            kernel = native_grid.load()
+            if kernel is not None:
+                return native_grid.GridFunction.apply(x, self.table, kernel, self._native_meta())
+        return self.torch_forward(x)
+
+    def _native_meta(self) -> native_grid.GridMeta:
+        if self._meta is None:
+            self._meta = native_grid.GridMeta(self.resolutions, self.offsets.tolist(), self.sizes.tolist(),
+                                              self.dense.tolist(), self.config.features)
+        return self._meta
+
+    def torch_forward(self, x: torch.Tensor) -> torch.Tensor:
+        """The pure-PyTorch path: any device, differentiable in x and the table (double backward too)."""
         scaled = x[:, None, :] * self.scales[None, :, None]  # N, L, 3
         base = scaled.floor().long()
         frac = scaled - base

@@ -9,14 +9,17 @@ from capture2mesh.neural.config import FieldConfig
 from capture2mesh.neural.encodings import FrequencyEncoding, GridEncoding
 
 
-def mlp(inputs: int, hidden: int, layers: int, outputs: int) -> nn.Sequential:
+def mlp(inputs: int, hidden: int, layers: int, outputs: int, activation: str = "softplus") -> nn.Sequential:
     modules: list[nn.Module] = []
     width = inputs
     for _ in range(layers):
-        modules += [nn.Linear(width, hidden), nn.Softplus(beta=100)]
+        modules += [nn.Linear(width, hidden), nn.Softplus(beta=100) if activation == "softplus" else nn.ReLU()]
         width = hidden
     modules.append(nn.Linear(width, outputs))
     return nn.Sequential(*modules)
+
+
+_TETRAHEDRON = torch.tensor([[1.0, -1.0, -1.0], [-1.0, -1.0, 1.0], [-1.0, 1.0, -1.0], [1.0, 1.0, 1.0]])
 
 
 class SDFField(nn.Module):
@@ -32,7 +35,7 @@ class SDFField(nn.Module):
         else:  # NeuS: 8×256 on a 6-frequency positional encoding
             self.encoding = FrequencyEncoding(config.frequencies)
             inputs, hidden, layers = self.encoding.output_dim, 256, 8
-        self.net = mlp(inputs, hidden, layers, 1 + config.geo_features)
+        self.net = mlp(inputs, hidden, layers, 1 + config.geo_features, config.activation)
         with torch.no_grad():  # a small residual at start: the sphere dominates
             self.net[-1].weight.mul_(0.01)
             self.net[-1].bias.zero_()
@@ -50,12 +53,41 @@ class SDFField(nn.Module):
         return self.forward(x)[0]
 
     def with_gradient(self, x: torch.Tensor, create_graph: bool = True) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """SDF, feature and ∇f (autograd; `create_graph` keeps it differentiable for the eikonal)."""
+        """SDF, feature and ∇f; `create_graph` keeps ∇f differentiable (for the eikonal term)."""
+        sdf, feature, gradient, _ = self.with_derivatives(x, create_graph)
+        return sdf, feature, gradient
+
+    def with_derivatives(self, x: torch.Tensor, create_graph: bool = True):
+        """SDF, feature, ∇f and (numerical gradients only, else None) the Laplacian Δf."""
+        if self.config.gradient == "numerical":
+            return self._numerical(x, create_graph)
         with torch.enable_grad():
             x = x if x.requires_grad else x.detach().requires_grad_(True)
             sdf, feature = self.forward(x)
             gradient = torch.autograd.grad(sdf.sum(), x, create_graph=create_graph)[0]
-        return sdf, feature, gradient
+        return sdf, feature, gradient, None
+
+    def _numerical(self, x: torch.Tensor, create_graph: bool):
+        """Tetrahedron taps v_k (Σ v_k = 0, Σ v_k v_kᵀ = 4 I): ∇f ≈ Σ v_k f(x + h v_k) / 4h and
+        Σ f(x + h v_k) ≈ 4 f(x) + 2h² Δf, from the Taylor expansion to second order. The gradient is
+        first-order accurate (error h · the Hessian's off-diagonal, as Σ v_x v_y v_z = 4): at one
+        finest cell that is below 1 % on surfaces whose radius of curvature exceeds a cell."""
+        step = self.config.numerical_step or 2.0 / self.config.grid.max_resolution
+        taps = _TETRAHEDRON.to(x.device)
+        count = len(x)
+        with torch.set_grad_enabled(create_graph and torch.is_grad_enabled()):
+            x = x.detach()
+            tapped = (x[:, None, :] + step * taps[None]).reshape(-1, 3)
+            centre = [x] if self.config.laplacian else []
+            sdf_all, feature_all = self.forward(torch.cat(centre + [tapped]))
+            tap_sdf = sdf_all[-4 * count:].reshape(count, 4)
+            gradient = (tap_sdf[..., None] * taps).sum(1) / (4 * step)
+            if self.config.laplacian:
+                sdf, feature = sdf_all[:count], feature_all[:count]
+                laplacian = (tap_sdf.sum(1) - 4 * sdf) / (2 * step * step)
+            else:
+                sdf, feature, laplacian = tap_sdf.mean(1), feature_all.reshape(count, 4, -1).mean(1), None
+        return sdf, feature, gradient, laplacian
 
 
 class ColorField(nn.Module):

@@ -1,0 +1,74 @@
+from __future__ import annotations
+
+import pytest
+import torch
+
+from capture2mesh.neural.config import FieldConfig, GridConfig
+from capture2mesh.neural.encodings import GridEncoding
+from capture2mesh.neural.fields import SDFField
+from capture2mesh.neural.native import grid as native_grid
+
+
+def _encoding() -> GridEncoding:
+    torch.manual_seed(0)
+    encoding = GridEncoding(GridConfig(levels=6, features=2, log2_table=12, base_resolution=4, max_resolution=128))
+    assert encoding.dense.any() and not encoding.dense.all()  # both index kinds are exercised
+    with torch.no_grad():
+        encoding.table.normal_()
+    return encoding
+
+
+def test_compiled_kernel_matches_the_pytorch_path_forward_and_backward():
+    assert native_grid.load() is not None, native_grid.load_error()
+    encoding = _encoding()
+    x = torch.rand(20000, 3)
+    upstream = torch.randn(len(x), encoding.output_dim)
+    (encoding.torch_forward(x) * upstream).sum().backward()
+    reference_grad, encoding.table.grad = encoding.table.grad.clone(), None
+    native = encoding(x)
+    torch.testing.assert_close(native, encoding.torch_forward(x).detach(), atol=1e-5, rtol=1e-5)
+    (native * upstream).sum().backward()
+    torch.testing.assert_close(encoding.table.grad, reference_grad, atol=1e-4, rtol=1e-4)
+
+
+def test_positions_that_need_gradients_take_the_pytorch_path():
+    encoding = _encoding()
+    x = torch.rand(100, 3, requires_grad=True)
+    gradient = torch.autograd.grad(encoding(x).sum(), x)[0]
+    assert gradient.abs().sum() > 0
+
+
+def test_without_a_compiler_the_encoding_falls_back_with_a_reason(monkeypatch, tmp_path):
+    monkeypatch.setattr(native_grid, "_loaded", {})
+    monkeypatch.setenv("CAPTURE2MESH_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", "/nonexistent/cc")
+    assert native_grid.load() is None and "no C compiler" in native_grid.load_error()
+    encoding = _encoding()
+    x = torch.rand(500, 3)
+    torch.testing.assert_close(encoding(x), encoding.torch_forward(x))
+
+
+@pytest.mark.parametrize("laplacian", [False, True])
+def test_numerical_derivatives_of_the_initial_sphere(laplacian):
+    field = SDFField(FieldConfig(gradient="numerical", activation="relu", laplacian=laplacian,
+                                 grid=GridConfig(levels=4, log2_table=12, max_resolution=256)))
+    with torch.no_grad():
+        field.net[-1].weight.zero_()  # exactly f(x) = |x| − r₀, whose Hessian entries are ≤ 1/|x|
+    x = torch.randn(2000, 3)
+    x = x / x.norm(dim=-1, keepdim=True) * torch.empty(2000, 1).uniform_(0.3, 0.9)
+    sdf, _, gradient, laplace = field.with_derivatives(x)
+    h = 2 / 256  # the default step: one finest cell
+    # the taps' mean is off by h²Δf/2 = h²/|x|; the gradient by at most h·|H_offdiagonal|
+    torch.testing.assert_close(sdf, x.norm(dim=-1) - 0.5, atol=1.2 * h * h / 0.3 if not laplacian else 1e-5, rtol=0)
+    torch.testing.assert_close(gradient, x / x.norm(dim=-1, keepdim=True), atol=h / 0.3, rtol=0)
+    if laplacian:
+        torch.testing.assert_close(laplace, 2 / x.norm(dim=-1), atol=0.05, rtol=0.02)  # Δ|x| = 2/|x|
+    else:
+        assert laplace is None
+
+
+def test_numerical_gradient_trains_the_grid_through_the_eikonal_term():
+    field = SDFField(FieldConfig(gradient="numerical", activation="relu", grid=GridConfig(levels=4, log2_table=12, max_resolution=64)))
+    _, _, gradient, _ = field.with_derivatives(torch.rand(256, 3) - 0.5)
+    ((gradient.norm(dim=-1) - 1) ** 2).mean().backward()
+    assert field.encoding.table.grad is not None and field.encoding.table.grad.abs().sum() > 0
