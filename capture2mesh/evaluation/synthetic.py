@@ -1,0 +1,68 @@
+"""Grading a reconstruction of a rendered capture (the bundled example, or a mesh rendered with
+`capture2mesh example --mesh`), whose ground truth is exact: object.ply, masks/, transforms.json.
+
+The reconstruction lives in our unit sphere; a similarity fitted on the camera centres (ours vs
+the truth's) moves it into the truth's world. Then, without any mask having been used to make it:
+- Noise%: faces outside the object's visual hull (all views, dilated masks), by count and area;
+- Chamfer inside the visual hull (the ground is not counted against the object), as a percentage
+  of the object's bounding-box diagonal;
+- completeness: the share of GT surface points within 1 % of the diagonal of the mesh.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import trimesh
+
+from capture2mesh.cameras import OPENCV_TO_OPENGL
+from capture2mesh.capture.alignment import pose_errors
+from capture2mesh.evaluation.metrics import chamfer, cull_by_visual_hull, sample_surface
+
+
+def _cameras_and_masks(capture: Path) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    data = json.loads((capture / "transforms.json").read_text())
+    K = np.array([[data["fl_x"], 0, data["cx"]], [0, data["fl_y"], data["cy"]], [0, 0, 1]])
+    projections, masks = [], []
+    for frame in data["frames"]:
+        camera_to_world = np.asarray(frame["transform_matrix"]) @ OPENCV_TO_OPENGL
+        projections.append(K @ np.linalg.inv(camera_to_world)[:3])
+        masks.append(cv2.imread(str(capture / frame["mask_path"]), cv2.IMREAD_GRAYSCALE) > 127)
+    return projections, masks
+
+
+def unit_to_truth(capture: Path, normalized_transforms: Path) -> np.ndarray:
+    """4×4 similarity from our unit sphere to the truth's world, fitted on the camera centres."""
+    errors = pose_errors(capture / "transforms.json", normalized_transforms)
+    matrix = np.eye(4)
+    matrix[:3, :3] = errors["scale"] * np.asarray(errors["rotation"])
+    matrix[:3, 3] = errors["translation"]
+    return matrix
+
+
+def grade(mesh_unit: trimesh.Trimesh, capture: Path, normalized_transforms: Path,
+          dilation_px: int = 4, samples_per_diagonal: int = 500) -> dict[str, float]:
+    truth = trimesh.load(capture / "object.ply", process=False)
+    diagonal = float(np.linalg.norm(truth.extents))
+    mesh = mesh_unit.copy()
+    mesh.apply_transform(unit_to_truth(capture, normalized_transforms))
+    projections, masks = _cameras_and_masks(capture)
+    culled = cull_by_visual_hull(mesh, projections, masks, dilation_px)
+    spacing = diagonal / samples_per_diagonal
+    truth_points = sample_surface(truth, spacing)
+    result = {"faces": culled.faces, "noise_percent": round(culled.noise_percent, 3),
+              "noise_percent_area": round(culled.noise_percent_area, 3), "diagonal": round(diagonal, 4)}
+    if len(culled.kept.faces) == 0:
+        return result | {"chamfer_pct_diagonal": float("nan"), "completeness_1pct": 0.0}
+    scores = chamfer(sample_surface(culled.kept, spacing), truth_points, max_dist=0.2 * diagonal,
+                     tau=0.01 * diagonal)
+    return result | {
+        "chamfer_pct_diagonal": round(100 * scores.overall / diagonal, 3),
+        "accuracy_pct_diagonal": round(100 * scores.accuracy / diagonal, 3),
+        "completeness_pct_diagonal": round(100 * scores.completeness / diagonal, 3),
+        "completeness_1pct": round(scores.recall, 4),
+        "precision_1pct": round(scores.precision, 4),
+    }
