@@ -6,7 +6,8 @@ the date. Measures what exists today:
 - the pipeline up to `normalize` on it: time, frames posed, pose error against the ground truth;
 - the same on the shared watch photos (real iPhone photos; target: ≥ 90 % posed, < 1 px, < 3 min);
 - Debian's COLMAP 3.8 CLI on the same frames, side by side with our poses stage;
-- the rest of the preview pipeline on the example: training speed, held-out PSNR, faces, times.
+- quality.py: plain backbone vs Hi-NeuS on the example, duck, bunny and DTU 24/37 (the paper's
+  Table 1 columns), with training speed, held-out PSNR, peak memory, exported-mesh Noise%.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from rich.console import Console
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import colmap_cli  # noqa: E402
+import quality  # noqa: E402
 
 from capture2mesh.capture.alignment import pose_errors  # noqa: E402
 from capture2mesh.engine.pipeline import load_preset  # noqa: E402
@@ -92,18 +94,6 @@ def main() -> None:
         seconds, cached = _pipeline(tmp / "example" / "video.mp4", tmp / "work-example")
         rows.append({"benchmark": "example, cached re-run", "seconds": round(seconds, 3),
                      "states": sorted({o.state for o in cached.values()})})
-        if not args.quick:
-            seconds, outcomes = _pipeline(tmp / "example" / "video.mp4", tmp / "work-example", until=None)
-            train = outcomes["train"].manifest
-            rows.append({
-                "benchmark": "example → GLB (preview, train to export)", "seconds": round(seconds, 2),
-                "train_s": train["duration_s"], "samples_per_s": train["figures"]["samples_per_second"],
-                "target_samples_per_s": 400_000, "psnr_holdout_db": round(train["figures"]["psnr_holdout"], 2),
-                "train_peak_rss_mb": train["peak_rss_mb"],
-                "raw_faces": outcomes["extract"].manifest["figures"]["faces"],
-                "extract_s": outcomes["extract"].manifest["duration_s"],
-                "faces": outcomes["export"].manifest["figures"]["faces"],
-            })
         watch = SHARED / "watch_photos"
         if not args.quick and watch.exists():
             seconds, outcomes = _pipeline(watch, tmp / "work-watch")
@@ -111,6 +101,7 @@ def main() -> None:
                                            exhaustive=True) if colmap_cli.available() else None
             rows.append(_poses_row("watch photos → normalize", seconds, outcomes, colmap)
                         | {"target": "≥ 90 % posed, < 1 px, < 180 s"})
+        quality_rows = quality.run_suite(tmp, args.quick)
     result = {
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "host": socket.gethostname(),
@@ -119,6 +110,7 @@ def main() -> None:
         "commit": _commit(),
         "command": " ".join(["python", *sys.argv]),
         "rows": rows,
+        "quality": quality_rows,
     }
     RESULTS.mkdir(parents=True, exist_ok=True)
     stem = f"{time.strftime('%Y-%m-%d')}-{socket.gethostname()}{'-quick' if args.quick else ''}"
@@ -129,8 +121,31 @@ def main() -> None:
     for row in rows:
         details = ", ".join(f"{k}={v}" for k, v in row.items() if k not in ("benchmark", "seconds"))
         lines.append(f"| {row['benchmark']} | {row['seconds']} | {details} |")
+    lines += _quality_table(quality_rows)
     (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+
+
+QUALITY_COLUMNS = (("unmasked CD % diag", "unmasked_cd_pct_diag"), ("masked CD % diag", "masked_cd_pct_diag"),
+                   ("PSNR dB", "psnr_holdout_db"), ("Noise% (raw)", "noise_pct_raw"),
+                   ("export Noise%", "export_noise_pct"), ("export completeness @1 %", "export_completeness_1pct"),
+                   ("train s", "train_s"), ("samples/s", "samples_per_s"), ("peak MB", "train_peak_mb"))
+
+
+def _quality_table(rows: list[dict]) -> list[str]:
+    """Laid out like the paper's Table 1: one row per scene and method; the paper's own numbers
+    (DTU, NeuS backbone) under ours where the scene is the same."""
+    lines = ["", "## Plain backbone vs Hi-NeuS (preview preset, same budget and seed)", "",
+             "| scene: method | " + " | ".join(name for name, _ in QUALITY_COLUMNS) + " |",
+             "|---|" + "---|" * len(QUALITY_COLUMNS)]
+    for row in rows:
+        lines.append(f"| {row['benchmark']} | " + " | ".join(str(row.get(key, "")) for _, key in QUALITY_COLUMNS) + " |")
+        if "dtu" in row["benchmark"] and "Hi-NeuS" in row["benchmark"]:
+            for method, values in row["paper"].items():
+                cells = {"psnr_holdout_db": values["psnr"], "noise_pct_raw": values["noise_pct"]}
+                lines.append(f"| {row['benchmark'].split(':')[0]}: paper, {method} | "
+                             + " | ".join(str(cells.get(key, "")) for _, key in QUALITY_COLUMNS) + " |")
+    return lines
 
 
 if __name__ == "__main__":

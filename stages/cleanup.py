@@ -21,7 +21,7 @@ class CleanupParams:
 
 class CleanupStage(Stage):
     name = "cleanup"
-    version = "2"
+    version = "3"
     summary = "Remove ground, floaters and background shell; repair; decimate to the detail budget."
     Params = CleanupParams
     inputs = ("extract", "normalize")

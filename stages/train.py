@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
@@ -18,7 +19,7 @@ class TrainParams:
     gradient: Literal["numerical", "analytic"] = setting(
         "numerical", "∇f by finite differences on 4 taps (fast compiled grid on the CPU) or by autograd (double backward).")
     activation: Literal["relu", "softplus"] = setting("relu", "SDF-network activation (softplus for analytic gradients).")
-    steps: int = setting(600, "Optimization steps.")
+    steps: int = setting(1600, "Optimization steps (≈ 4 min on 2 CPU cores at the preview sizes).")
     rays_per_step: int = setting(512, "Rays per step, drawn across all training views.")
     learning_rate: float = setting(0.01, "Adam learning rate (warm-up, then cosine decay).")
     grid_levels: int = setting(8, "Grid levels of the ngp encoding.")
@@ -27,12 +28,12 @@ class TrainParams:
     coarse_samples: int = setting(24, "Stratified samples per ray (placement only, no gradients).")
     fine_samples: int = setting(16, "Samples per ray placed by the coarse SDF.")
     background_samples: int = setting(8, "NeRF++ background samples per ray.")
-    anneal_steps: int = setting(200, "Cos-anneal length in steps.")
+    anneal_steps: int = setting(500, "Cos-anneal length in steps.")
     w_eikonal: float = setting(0.1, "Eikonal loss weight (eq. 11).")
     hi_neus: bool = setting(True, "The Hi-NeuS refinement; false trains the plain backbone (the baseline).")
     buffer_resolution: int = setting(64, "Hi-NeuS grid-buffer resolution (32, 64 or 128).")
     refresh_every: int = setting(10, "Steps accumulated before the buffer is refreshed.")
-    geo_start: int = setting(150, "Step at which L_geo switches on.")
+    geo_start: int = setting(400, "Step at which L_geo switches on.")
     w_geo: float = setting(0.01, "L_geo weight (0.01; 0.1 gives more compact meshes).")
     image_max_side: int = setting(320, "Training images are resized to this longest side.")
     seed: int = setting(0, "Random seed.")
@@ -78,9 +79,16 @@ class TrainStage(Stage):
         config = train_config(params)
         assert ctx.resume_dir is not None
         ctx.resume_dir.mkdir(parents=True, exist_ok=True)  # checkpoints: a killed run resumes here
+        samples_per_step = params.rays_per_step * (params.coarse_samples + params.fine_samples)
         with ctx.progress("training", params.steps) as bar:
+            began, seen = time.perf_counter(), {"first": 0, "last": 0}
+
             def on_step(step: int, terms: dict) -> None:
-                bar.advance(note=f"loss {terms['loss']:.4f} psnr {terms['psnr']:.1f} inv_s {terms['inv_s']:.0f}")
+                seen["first"] = seen["first"] or step  # a resumed run starts past 1
+                rate = (step - seen["first"] + 1) * samples_per_step / max(time.perf_counter() - began, 1e-9)
+                bar.advance(step - seen["last"], note=f"loss {terms['loss']:.4f} psnr {terms['psnr']:.1f} "
+                                                      f"inv_s {terms['inv_s']:.0f} {rate / 1000:.0f}k samples/s")
+                seen["last"] = step
 
             with flush_denormals(device):
                 fields, result = train(ctx.input("normalize"), ctx.resume_dir, config, device, on_step)

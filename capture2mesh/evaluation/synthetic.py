@@ -3,9 +3,10 @@
 
 The reconstruction lives in our unit sphere; a similarity fitted on the camera centres (ours vs
 the truth's) moves it into the truth's world. Then, without any mask having been used to make it:
+- unmasked Chamfer: the whole mesh against the object (distances beyond 20 % of the diagonal are
+  dropped, as DTU drops those beyond 20 mm), as a percentage of the object's bounding-box diagonal;
 - Noise%: faces outside the object's visual hull (all views, dilated masks), by count and area;
-- Chamfer inside the visual hull (the ground is not counted against the object), as a percentage
-  of the object's bounding-box diagonal;
+- masked Chamfer: the same inside the visual hull (the ground is not counted against the object);
 - completeness: the share of GT surface points within 1 % of the diagonal of the mesh.
 """
 
@@ -53,14 +54,16 @@ def grade(mesh_unit: trimesh.Trimesh, capture: Path, normalized_transforms: Path
     culled = cull_by_visual_hull(mesh, projections, masks, dilation_px)
     spacing = diagonal / samples_per_diagonal
     truth_points = sample_surface(truth, spacing)
+    unmasked = chamfer(sample_surface(mesh, spacing), truth_points, max_dist=0.2 * diagonal, tau=0.01 * diagonal)
     result = {"faces": culled.faces, "noise_percent": round(culled.noise_percent, 3),
-              "noise_percent_area": round(culled.noise_percent_area, 3), "diagonal": round(diagonal, 4)}
+              "noise_percent_area": round(culled.noise_percent_area, 3), "diagonal": round(diagonal, 4),
+              "unmasked_chamfer_pct_diagonal": round(100 * unmasked.overall / diagonal, 3)}
     if len(culled.kept.faces) == 0:
-        return result | {"chamfer_pct_diagonal": float("nan"), "completeness_1pct": 0.0}
+        return result | {"masked_chamfer_pct_diagonal": float("nan"), "completeness_1pct": 0.0}
     scores = chamfer(sample_surface(culled.kept, spacing), truth_points, max_dist=0.2 * diagonal,
                      tau=0.01 * diagonal)
     return result | {
-        "chamfer_pct_diagonal": round(100 * scores.overall / diagonal, 3),
+        "masked_chamfer_pct_diagonal": round(100 * scores.overall / diagonal, 3),
         "accuracy_pct_diagonal": round(100 * scores.accuracy / diagonal, 3),
         "completeness_pct_diagonal": round(100 * scores.completeness / diagonal, 3),
         "completeness_1pct": round(scores.recall, 4),

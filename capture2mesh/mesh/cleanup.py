@@ -21,12 +21,32 @@ class IsolationStats:
     faces_removed: int
 
 
+def refine_ground_height(mesh: trimesh.Trimesh, estimate: float, search: float = 0.1, bin_size: float = 0.004,
+                         min_area_fraction: float = 0.02) -> float:
+    """The height of the reconstructed ground near the sparse-point estimate: the densest level of
+    the mesh's near-horizontal faces within ±`search` (by area). The sparse points' plane sits a
+    little off the surface the network learns; the mesh's own floor is what must be cut."""
+    if len(mesh.faces) == 0:
+        return estimate
+    heights = mesh.triangles_center[:, 2]
+    flat = (np.abs(mesh.face_normals[:, 2]) > 0.9) & (np.abs(heights - estimate) < search)
+    areas = mesh.area_faces
+    if areas[flat].sum() < min_area_fraction * areas.sum():
+        return estimate
+    edges = np.arange(estimate - search, estimate + search + bin_size, bin_size)
+    histogram, _ = np.histogram(heights[flat], edges, weights=areas[flat])
+    smoothed = np.convolve(histogram, np.ones(3) / 3, mode="same")
+    densest = int(np.argmax(smoothed))
+    return float((edges[densest] + edges[densest + 1]) / 2)
+
+
 def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_radius: float = 0.5,
                    shell_radius: float = 0.97, ground_band: float = 0.02,
                    min_fraction: float = 0.01) -> tuple[trimesh.Trimesh, IsolationStats]:
     """In unit-sphere coordinates (z up): the components near the centre, above the ground.
 
-    - faces with all vertices within `ground_band` of the ground plane (or below it) go;
+    - faces with all vertices within `ground_band` of the ground plane (or below it) go, the plane's
+      height refined on the mesh's own floor (`refine_ground_height`);
     - components reaching past `shell_radius` (the background shell) go;
     - of the rest, a component is kept when it comes within `centre_radius` of the centre and has at
       least `min_fraction` of the largest such component's faces (floaters are small or far).
@@ -34,6 +54,7 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_ra
     faces_before = len(mesh.faces)
     ground_removed = 0
     if ground_height is not None:
+        ground_height = refine_ground_height(mesh, ground_height)
         low = mesh.vertices[:, 2] < ground_height + ground_band
         on_ground = low[mesh.faces].all(axis=1)
         ground_removed = int(on_ground.sum())

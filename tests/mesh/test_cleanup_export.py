@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from capture2mesh.mesh.cleanup import DETAIL_BUDGETS, isolate_object, repair_and_decimate
+from capture2mesh.mesh.cleanup import DETAIL_BUDGETS, isolate_object, refine_ground_height, repair_and_decimate
 from capture2mesh.mesh.export import srgb_to_linear, to_export_frame, write
 from tests.helpers import glb_vertex_colours
 
@@ -62,3 +62,14 @@ def test_glb_is_y_up_on_the_ground_with_normals_and_linear_colours(tmp_path):
     with open(path, "rb") as handle:
         content = handle.read()
     assert b"NORMAL" in content and b"COLOR_0" in content and b'"baseColorFactor":[1.0,1.0,1.0,1.0]' in content
+
+
+def test_ground_height_is_refined_on_the_meshes_own_floor():
+    floor = trimesh.creation.box(extents=(1.4, 1.4, 0.01)).subdivide()
+    floor.apply_translation([0, 0, -0.36 - 0.005])
+    floor.update_faces(floor.face_normals[:, 2] > 0.9)  # a one-sided floor at z = −0.36, as reconstructed
+    body = trimesh.creation.icosphere(subdivisions=3, radius=0.3)
+    scene = trimesh.util.concatenate([floor, body])
+    assert abs(refine_ground_height(scene, estimate=-0.39) - (-0.36)) < 0.005
+    # without a floor of any size nearby, the sparse-point estimate stands
+    assert refine_ground_height(body, estimate=-0.39) == -0.39

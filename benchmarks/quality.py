@@ -1,0 +1,98 @@
+"""The paper's comparison at the preview preset: plain backbone vs Hi-NeuS, same budget, same seed.
+
+Scenes: the bundled example and the shared duck and bunny rendered with the same camera path
+(exact ground truth: unmasked and masked Chamfer, Noise%, completeness); DTU scans 24 and 37 from
+../shared/data, trained mask-free (Noise% from the masks, PSNR; no GT geometry exists here).
+Every number is measured on the raw extraction (the paper's protocol) and, for the synthetic
+scenes, also on the cleaned, exported mesh (mask-free object isolation).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import trimesh
+from rich.console import Console
+
+from capture2mesh.engine.pipeline import load_preset
+from capture2mesh.engine.runner import RunOptions, RunRecord, run_pipeline
+from capture2mesh.evaluation.evaluate import load_cameras
+from capture2mesh.evaluation.metrics import cull_by_visual_hull
+from capture2mesh.evaluation.synthetic import grade
+from capture2mesh.synthetic.render import ExampleSpec, render_example
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+MESHES = {"duck": SHARED / "meshes" / "duck" / "duck.obj", "bunny": SHARED / "meshes" / "bunny" / "StanfordBunny.ply"}
+VARIANTS = {"plain (ngp)": {"hi_neus": "false"}, "Hi-NeuS (ngp)": {"hi_neus": "true"}}
+# The paper's Table 1 (DTU, NeuS backbone): Noise%, PSNR, unmasked and masked CD (mm).
+PAPER = {
+    "dtu_scan24": {"NeuS": (40.75, 25.82, 1.59, 0.93), "Hi-NeuS(NeuS)": (34.02, 26.24, 0.96, 0.77)},
+    "dtu_scan37": {"NeuS": (60.50, 23.64, 1.98, 1.07), "Hi-NeuS(NeuS)": (3.74, 23.79, 0.93, 0.90)},
+}
+
+
+def _run(source: Path, work: Path, train: dict[str, str]) -> tuple[float, dict]:
+    overrides = {"train": dict(train)}
+    configured = load_preset("preview").configure(overrides)
+    record = RunRecord(source=str(source), preset="preview", overrides=overrides)
+    started = time.perf_counter()
+    outcomes = run_pipeline(configured, work, record, RunOptions(show_progress=False), Console(quiet=True))
+    return time.perf_counter() - started, {o.name: o for o in outcomes}
+
+
+def _training(outcomes: dict) -> dict:
+    train = outcomes["train"].manifest
+    return {"train_s": train["figures"]["seconds"], "samples_per_s": train["figures"]["samples_per_second"],
+            "psnr_holdout_db": round(train["figures"]["psnr_holdout"], 2), "train_peak_mb": train["peak_rss_mb"]}
+
+
+def synthetic_rows(scene: str, capture: Path, work: Path, train: dict[str, str]) -> list[dict]:
+    rows = []
+    for label, variant in VARIANTS.items():
+        seconds, outcomes = _run(capture / "video.mp4", work, {**train, **variant})
+        transforms = outcomes["normalize"].folder / "transforms.json"
+        raw = grade(trimesh.load(outcomes["extract"].folder / "raw.ply", process=False), capture, transforms)
+        cleaned = grade(trimesh.load(outcomes["cleanup"].folder / "mesh.ply", process=False), capture, transforms)
+        rows.append({"benchmark": f"{scene}: {label}", "seconds": round(seconds, 1), **_training(outcomes),
+                     "unmasked_cd_pct_diag": raw["unmasked_chamfer_pct_diagonal"],
+                     "masked_cd_pct_diag": raw["masked_chamfer_pct_diagonal"],
+                     "noise_pct_raw": raw["noise_percent"], "raw_faces": raw["faces"],
+                     "export_noise_pct": cleaned["noise_percent"],
+                     "export_completeness_1pct": cleaned["completeness_1pct"],
+                     "export_masked_cd_pct_diag": cleaned["masked_chamfer_pct_diagonal"],
+                     "export_faces": cleaned["faces"]})
+    return rows
+
+
+def dtu_rows(scan: str, folder: Path, work: Path, train: dict[str, str]) -> list[dict]:
+    rows = []
+    world_mats, scale_mat, masks = load_cameras(folder, None)
+    projections = [world_mat @ scale_mat for world_mat in world_mats]  # unit sphere → pixels
+    for label, variant in VARIANTS.items():
+        seconds, outcomes = _run(folder, work, {**train, **variant})
+        raw = trimesh.load(outcomes["extract"].folder / "raw.ply", process=False)
+        culled = cull_by_visual_hull(raw, projections, masks, dilation_px=12)
+        rows.append({"benchmark": f"{scan}: {label}", "seconds": round(seconds, 1), **_training(outcomes),
+                     "noise_pct_raw": round(culled.noise_percent, 2), "raw_faces": culled.faces,
+                     "paper": {method: {"noise_pct": v[0], "psnr": v[1]} for method, v in PAPER[scan].items()}})
+    return rows
+
+
+def run_suite(tmp: Path, quick: bool) -> list[dict]:
+    """All scenes (quick: the example only, shorter training)."""
+    train = {"steps": "150", "anneal_steps": "50", "geo_start": "60"} if quick else {}
+    example = tmp / "quality-example"
+    render_example(example, ExampleSpec(frames=30, width=240, height=180) if quick else ExampleSpec())
+    rows = synthetic_rows("example", example, tmp / "work-quality-example", train)
+    if quick:
+        return rows
+    for name, mesh in MESHES.items():
+        if mesh.exists():
+            capture = tmp / f"quality-{name}"
+            render_example(capture, ExampleSpec(mesh=str(mesh)))
+            rows += synthetic_rows(name, capture, tmp / f"work-quality-{name}", train)
+    for scan in ("dtu_scan24", "dtu_scan37"):
+        if (SHARED / scan).exists():
+            rows += dtu_rows(scan, SHARED / scan, tmp / f"work-quality-{scan}", train)
+    return rows
