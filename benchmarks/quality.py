@@ -62,7 +62,26 @@ def synthetic_rows(scene: str, capture: Path, work: Path, train: dict[str, str])
                      "export_completeness_1pct": cleaned["completeness_1pct"],
                      "export_masked_cd_pct_diag": cleaned["masked_chamfer_pct_diagonal"],
                      "export_faces": cleaned["faces"]})
+    if scene == "example":
+        rows.append(extraction_row(outcomes))
     return rows
+
+
+def extraction_row(outcomes: dict) -> dict:
+    """Issue #4's figure: a 512³-equivalent sparse extraction through the preview-sized network."""
+    import torch
+
+    from capture2mesh.mesh.extract import extract_mesh
+    from capture2mesh.neural.query import load_fields, sdf_function
+
+    device = torch.device("cpu")
+    train = outcomes["train"].folder
+    fields = load_fields(train / "model.pt", train / "train_config.json", device)
+    started = time.perf_counter()
+    mesh, stats = extract_mesh(sdf_function(fields, device), resolution=513, block=8)
+    return {"benchmark": "example: 512³ extraction (preview network)", "seconds": round(time.perf_counter() - started, 1),
+            "target": "≤ 30 s", "faces": len(mesh.faces), "evaluated_points": stats.evaluated_points,
+            "dense_points": stats.dense_points}
 
 
 def dtu_rows(scan: str, folder: Path, work: Path, train: dict[str, str]) -> list[dict]:

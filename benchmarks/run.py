@@ -118,7 +118,7 @@ def main() -> None:
     lines = [f"# Benchmarks {result['date']}", "", f"- machine: {result['machine']}",
              f"- commit: {result['commit']}", f"- command: `{result['command']}`", "",
              "| benchmark | seconds | details |", "|---|---|---|"]
-    for row in rows:
+    for row in rows + [r for r in quality_rows if "extraction" in r["benchmark"]]:
         details = ", ".join(f"{k}={v}" for k, v in row.items() if k not in ("benchmark", "seconds"))
         lines.append(f"| {row['benchmark']} | {row['seconds']} | {details} |")
     lines += _quality_table(quality_rows)
@@ -138,7 +138,7 @@ def _quality_table(rows: list[dict]) -> list[str]:
     lines = ["", "## Plain backbone vs Hi-NeuS (preview preset, same budget and seed)", "",
              "| scene: method | " + " | ".join(name for name, _ in QUALITY_COLUMNS) + " |",
              "|---|" + "---|" * len(QUALITY_COLUMNS)]
-    for row in rows:
+    for row in (r for r in rows if "extraction" not in r["benchmark"]):
         lines.append(f"| {row['benchmark']} | " + " | ".join(str(row.get(key, "")) for _, key in QUALITY_COLUMNS) + " |")
         if "dtu" in row["benchmark"] and "Hi-NeuS" in row["benchmark"]:
             for method, values in row["paper"].items():

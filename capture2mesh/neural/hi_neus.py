@@ -84,8 +84,12 @@ def pull(points: torch.Tensor, sdf: torch.Tensor, gradients: torch.Tensor, detac
 
 
 def nearest(a: torch.Tensor, b: torch.Tensor, chunk: int = 4096) -> torch.Tensor:
-    """For each point of a, the squared distance to its nearest point of b (chunked)."""
-    return torch.cat([torch.cdist(part, b).min(dim=1).values ** 2 for part in a.split(chunk)])
+    """For each point of a, the squared distance to its nearest point of b (chunked). The match is
+    found without gradients; the distance to it is then differentiable in both (cdist's own
+    backward is slow on the CPU)."""
+    with torch.no_grad():
+        match = torch.cat([torch.cdist(part, b).argmin(dim=1) for part in a.split(chunk)])
+    return ((a - b[match]) ** 2).sum(-1)
 
 
 def geometric_loss(field: SDFField, queries: torch.Tensor, sdf: torch.Tensor, gradients: torch.Tensor,
