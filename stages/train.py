@@ -15,7 +15,9 @@ from capture2mesh.neural.config import FieldConfig, GridConfig, HiNeusConfig, Re
 
 @dataclass(frozen=True)
 class TrainParams:
-    backbone: Literal["ngp", "neus"] = setting("ngp", "ngp: grid encoding + small MLPs; neus: NeuS's 8×256 MLP.")
+    backbone: Literal["ngp", "neus", "neuralangelo"] = setting(
+        "ngp", "ngp: grid encoding + small MLPs; neus: NeuS's 8×256 MLP; neuralangelo: the grid, numerical "
+               "gradients, curvature loss, levels coarse to fine.")
     gradient: Literal["numerical", "analytic"] = setting(
         "numerical", "∇f by finite differences on 4 taps (fast compiled grid on the CPU) or by autograd (double backward).")
     activation: Literal["relu", "softplus"] = setting("relu", "SDF-network activation (softplus for analytic gradients).")

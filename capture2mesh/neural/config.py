@@ -20,8 +20,10 @@ class GridConfig:
 
 @dataclass(frozen=True)
 class FieldConfig:
-    backbone: Literal["ngp", "neus"] = "ngp"
-    """ngp: grid encoding + small MLPs (fast; default). neus: 8×256 MLP on a positional encoding."""
+    backbone: Literal["ngp", "neus", "neuralangelo"] = "ngp"
+    """ngp: grid encoding + small MLPs (fast; default). neus: 8×256 MLP on a positional encoding.
+    neuralangelo: the grid with numerical gradients (+ Δf for the curvature loss) and its levels
+    switched on coarse to fine, the step shrinking with the finest active level."""
     hidden: int = 64
     sdf_layers: int = 1
     color_layers: int = 2
@@ -41,6 +43,9 @@ class FieldConfig:
     activation: Literal["softplus", "relu"] = "softplus"
     """Hidden activation of the SDF network: softplus(β=100) (smooth second derivatives, for the
     analytic eikonal) or ReLU (cheaper; enough when derivatives are taken numerically)."""
+    initial_levels: int = 4
+    """neuralangelo: grid levels active at step 0; one more every `level_every` steps."""
+    level_every: int = 100
     laplacian: bool = False
     """Numerical gradients: also evaluate the centre point, for Δf (curvature loss). Without it the
     SDF is the mean of the four taps (off by h²Δf/2, ≈ 1e-4 at the default step)."""
@@ -88,6 +93,8 @@ class TrainConfig:
     variance_learning_rate: float = 0.001
     warmup_steps: int = 100
     w_eikonal: float = 0.1
+    w_curvature: float = 5e-4
+    """Mean |Δf| at the samples (Neuralangelo); used where the backbone gives Δf (neuralangelo)."""
     seed: int = 0
     image_max_side: int = 320
     holdout_every: int = 8

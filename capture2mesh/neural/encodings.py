@@ -32,14 +32,26 @@ class GridEncoding(nn.Module):
         self.register_buffer("corners", corners, persistent=False)
         self.output_dim = config.levels * config.features
         self._meta: native_grid.GridMeta | None = None
+        self.active_levels = config.levels
+        """Levels above this output zeros (coarse-to-fine training); set by the training loop."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x: (N, 3) in [0, 1) → (N, levels × features)."""
+        encoded = None
         if self.config.native and x.device.type == "cpu" and not x.requires_grad and x.dtype == torch.float32:
             kernel = native_grid.load()
             if kernel is not None:
-                return native_grid.GridFunction.apply(x, self.table, kernel, self._native_meta())
-        return self.torch_forward(x)
+                encoded = native_grid.GridFunction.apply(x, self.table, kernel, self._native_meta())
+        encoded = self.torch_forward(x) if encoded is None else encoded
+        if self.active_levels < self.config.levels:
+            mask = (torch.arange(self.config.levels, device=x.device) < self.active_levels).repeat_interleave(
+                self.config.features)
+            encoded = encoded * mask.to(encoded.dtype)
+        return encoded
+
+    @property
+    def finest_active_resolution(self) -> int:
+        return self.resolutions[max(0, min(self.active_levels, self.config.levels) - 1)]
 
     def _native_meta(self) -> native_grid.GridMeta:
         if self._meta is None:

@@ -29,7 +29,7 @@ class SDFField(nn.Module):
     def __init__(self, config: FieldConfig):
         super().__init__()
         self.config = config
-        if config.backbone == "ngp":
+        if config.backbone in ("ngp", "neuralangelo"):
             self.encoding: nn.Module = GridEncoding(config.grid)
             inputs, hidden, layers = 3 + self.encoding.output_dim, config.hidden, config.sdf_layers
         else:  # NeuS: 8×256 on a 6-frequency positional encoding
@@ -41,7 +41,7 @@ class SDFField(nn.Module):
             self.net[-1].bias.zero_()
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        if self.config.backbone == "ngp":
+        if self.config.backbone in ("ngp", "neuralangelo"):
             encoded = torch.cat([x, self.encoding(((x + 1) / 2).clamp(0, 1 - 1e-6))], dim=-1)
         else:
             encoded = self.encoding(x)
@@ -59,7 +59,7 @@ class SDFField(nn.Module):
 
     def with_derivatives(self, x: torch.Tensor, create_graph: bool = True):
         """SDF, feature, ∇f and (numerical gradients only, else None) the Laplacian Δf."""
-        if self.config.gradient == "numerical":
+        if self.config.gradient == "numerical" or self.config.backbone == "neuralangelo":
             return self._numerical(x, create_graph)
         with torch.enable_grad():
             x = x if x.requires_grad else x.detach().requires_grad_(True)
@@ -72,17 +72,20 @@ class SDFField(nn.Module):
         Σ f(x + h v_k) ≈ 4 f(x) + 2h² Δf, from the Taylor expansion to second order. The gradient is
         first-order accurate (error h · the Hessian's off-diagonal, as Σ v_x v_y v_z = 4): at one
         finest cell that is below 1 % on surfaces whose radius of curvature exceeds a cell."""
-        step = self.config.numerical_step or 2.0 / self.config.grid.max_resolution
+        finest = (self.encoding.finest_active_resolution if self.config.backbone == "neuralangelo"
+                  else self.config.grid.max_resolution)  # Neuralangelo: the step follows the active levels
+        step = self.config.numerical_step or 2.0 / finest
+        with_laplacian = self.config.laplacian or self.config.backbone == "neuralangelo"
         taps = _TETRAHEDRON.to(x.device)
         count = len(x)
         with torch.set_grad_enabled(create_graph and torch.is_grad_enabled()):
             x = x.detach()
             tapped = (x[:, None, :] + step * taps[None]).reshape(-1, 3)
-            centre = [x] if self.config.laplacian else []
+            centre = [x] if with_laplacian else []
             sdf_all, feature_all = self.forward(torch.cat(centre + [tapped]))
             tap_sdf = sdf_all[-4 * count:].reshape(count, 4)
             gradient = (tap_sdf[..., None] * taps).sum(1) / (4 * step)
-            if self.config.laplacian:
+            if with_laplacian:
                 sdf, feature = sdf_all[:count], feature_all[:count]
                 laplacian = (tap_sdf.sum(1) - 4 * sdf) / (2 * step * step)
             else:

@@ -20,6 +20,7 @@ class RenderOutput:
     sdf: torch.Tensor  # R, S
     gradients: torch.Tensor  # R, S, 3: ∇f (differentiable)
     depth: torch.Tensor  # R
+    laplacian: torch.Tensor | None = None  # R·S: Δf, where the backbone gives it (neuralangelo)
 
 
 def sphere_interval(origins: torch.Tensor, directions: torch.Tensor, min_near: float = 0.05):
@@ -77,7 +78,7 @@ def render_rays(fields: Fields, origins: torch.Tensor, directions: torch.Tensor,
     mid = t + dists / 2
     points = origins[:, None] + directions[:, None] * mid[..., None]
     flat_dirs = directions[:, None].expand_as(points).reshape(-1, 3)
-    sdf, features, gradients = fields.sdf.with_gradient(points.reshape(-1, 3), create_graph=create_graph)
+    sdf, features, gradients, laplacian = fields.sdf.with_derivatives(points.reshape(-1, 3), create_graph=create_graph)
     normals = gradients / gradients.norm(dim=-1, keepdim=True).clamp_min(1e-6)
     colors = fields.color(points.reshape(-1, 3), flat_dirs, normals, features).reshape(rays, -1, 3)
     true_cos = (flat_dirs * gradients).sum(-1)
@@ -91,7 +92,7 @@ def render_rays(fields: Fields, origins: torch.Tensor, directions: torch.Tensor,
     color = foreground + (1 - opacity)[:, None] * background
     depth = (weights * mid).sum(-1)
     return RenderOutput(color, opacity, weights, points, sdf.reshape(rays, -1),
-                        gradients.reshape(rays, -1, 3), depth)
+                        gradients.reshape(rays, -1, 3), depth, laplacian)
 
 
 def _background(fields: Fields, origins, directions, far, config: RenderConfig, generator) -> torch.Tensor:

@@ -1,6 +1,7 @@
 """The training loop, top to bottom like NeuS's: sample rays, render, losses, step.
 
     loss = L_rgb + w_eik · L_eik + w_geo · L_geo        (eq. 11–12; L_geo only with Hi-NeuS)
+           + w_curv · mean |Δf|                           (Neuralangelo's curvature term, its backbone only)
 """
 
 from __future__ import annotations
@@ -90,12 +91,19 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
             group["lr"] = rate * learning_rate_factor(step, config)
         origins, directions, target = bank.sample(config.rays_per_step, generator)
         anneal = min(1.0, step / max(config.render.anneal_steps, 1))
+        if config.model.backbone == "neuralangelo":  # coarse-to-fine: one more grid level every level_every steps
+            fields.sdf.encoding.active_levels = min(config.model.grid.levels,
+                                                    config.model.initial_levels + step // config.model.level_every)
         out = render_rays(fields, origins, directions, config.render, anneal, generator)
 
         loss_rgb = (out.color - target).abs().mean()  # L1, as NeuS (eq. 2 uses L2; L1 is robuster)
         loss_eik = ((out.gradients.norm(dim=-1) - 1) ** 2).mean()  # eq. 11
         loss = loss_rgb + config.w_eikonal * loss_eik
         terms = {"rgb": loss_rgb.item(), "eikonal": loss_eik.item()}
+        if out.laplacian is not None and config.w_curvature > 0:
+            loss_curvature = out.laplacian.abs().mean()
+            loss = loss + config.w_curvature * loss_curvature
+            terms["curvature"] = loss_curvature.item()
 
         if config.hi_neus.enabled:
             buffer.record(out.points.detach(), out.weights.detach(), out.sdf.detach())

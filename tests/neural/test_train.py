@@ -59,3 +59,23 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(unit_capture, tmp_path):
     assert result.resumed_from == 3 and result.steps == 6
     state = torch.load(resume / CHECKPOINT, weights_only=True)
     assert state["step"] == 6
+
+
+@pytest.mark.parametrize("model", [
+    FieldConfig(hidden=16, gradient="numerical", activation="relu", grid=TINY.model.grid),
+    FieldConfig(hidden=16, backbone="neuralangelo", initial_levels=1, level_every=3, grid=TINY.model.grid),
+    FieldConfig(backbone="neus", frequencies=2),
+], ids=["ngp-numerical", "neuralangelo", "neus"])
+def test_every_backbone_trains_reproducibly_with_hi_neus(unit_capture, tmp_path, model):
+    config = replace(TINY, model=model)
+    results = []
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+        fields, result = train(unit_capture, tmp_path / name, config, torch.device("cpu"))
+        results.append(result)
+    assert results[0].losses == results[1].losses
+    assert results[0].history[-1]["rgb"] < results[0].history[0]["rgb"]
+    assert any("geo_cd" in row for row in results[0].history)
+    if model.backbone == "neuralangelo":
+        assert all("curvature" in row for row in results[0].history)
+        assert fields.sdf.encoding.active_levels == model.grid.levels  # 1 level at step 0, all by step 3
