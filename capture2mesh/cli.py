@@ -381,6 +381,31 @@ def evaluate_mesh(
 
 @app.command()
 @_guarded
+def psnr(
+    ctx: typer.Context,
+    work: Path = typer.Option(..., "--work", "-w", help="Work directory of a run that finished training."),
+    masks: Optional[Path] = typer.Option(None, "--masks", help="Masks by frame name, for the masked PSNR [default: the capture's own, if any]."),
+    max_side: int = typer.Option(160, "--max-side", help="Held-out frames are rendered at this longest side."),
+    as_json: bool = typer.Option(False, "--json", help="Print machine-readable JSON."),
+) -> None:
+    """PSNR of the trained model on its held-out frames: whole frame, and masked where masks exist."""
+    from capture2mesh.evaluation.psnr import held_out_psnr
+    from capture2mesh.neural.device import resolve_device
+
+    session: Session = ctx.obj
+    if masks is not None and not masks.is_dir():
+        raise InputError(f"The mask folder {masks} does not exist.", "Pass a folder of masks named like the frames.")
+    report = held_out_psnr(work, masks, max_side, resolve_device("auto"))
+    if as_json:
+        typer.echo(json.dumps(report, indent=2))
+        return
+    masked = f", masked {report['psnr_masked']:.2f} dB over {report['masked_views']} views" if report["psnr_masked"] else ""
+    session.console.print(f"held-out PSNR {report['psnr']:.2f} dB over {report['held_out_views']} views{masked}",
+                          highlight=False)
+
+
+@app.command()
+@_guarded
 def batch(
     ctx: typer.Context,
     folder: Path = typer.Argument(..., help="A folder of captures: videos, image folders, transforms.json or NeuS folders."),

@@ -21,6 +21,8 @@ SMALL = ["--set", "frames.target_frames=6", "--set", "frames.min_frames=3", "--u
     (["stage"], ["--work", "--set"]),
     (["status"], ["--work", "--json"]),
     (["example"], ["--frames", "--seed", "--mesh"]),
+    (["batch"], ["--out", "--jobs", "--executor", "--address", "--formats"]),
+    (["psnr"], ["--work", "--masks", "--max-side"]),
 ])
 def test_help_texts(command, words):
     result = runner.invoke(app, command + ["--help"])

@@ -73,6 +73,12 @@ def test_example_capture_becomes_a_glb(default_example, tmp_path):
     covered = albedo.reshape(-1, 3)[albedo.reshape(-1, 3).sum(axis=1) > 0]
     assert len(covered) > 0.3 * albedo.shape[0] * albedo.shape[1] and covered.std(axis=0).max() > 5
     assert validation_errors(tmp_path / "toy.usdz") == []
+    held_out = runner.invoke(app, ["psnr", "--work", str(tmp_path / "work"), "--masks",
+                                   str(default_example / "masks"), "--max-side", "80", "--json"])
+    assert held_out.exit_code == 0, held_out.output
+    scores = json.loads(held_out.output)
+    assert scores["held_out_views"] == scores["masked_views"] >= 5
+    assert 15 < scores["psnr"] < 60 and 10 < scores["psnr_masked"] < 60 and scores["psnr"] != scores["psnr_masked"]
     report = tmp_path / "work" / "report.html"
     assert "report:" in result.output and report.is_file()
     if CHROMIUM is None:

@@ -157,15 +157,17 @@ def load_held_out(capture: Path, held_out: list[View], config: TrainConfig, devi
     return [v for v in load_views(capture, config.psnr_max_side, device) if v.name in names]
 
 
-def evaluate_psnr(fields: Fields, views: list[View], config: TrainConfig, chunk: int = 2048) -> float:
+def render_view(fields: Fields, view: View, config: TrainConfig, chunk: int = 2048) -> torch.Tensor:
+    """The view's image as the fields render it (H·W × 3), in chunks of rays."""
+    colors = []
+    for o, d in zip(view.origins.split(chunk), view.directions.split(chunk)):
+        colors.append(render_rays(fields, o, d, config.render, 1.0, create_graph=False).color.detach())
+    return torch.cat(colors)
+
+
+def evaluate_psnr(fields: Fields, views: list[View], config: TrainConfig) -> float:
     """PSNR over every pixel of the held-out views (no masks: the whole mask-free frame)."""
-    errors = []
-    for view in views:
-        colors = []
-        for o, d in zip(view.origins.split(chunk), view.directions.split(chunk)):
-            out = render_rays(fields, o, d, config.render, 1.0, create_graph=False)
-            colors.append(out.color.detach())
-        errors.append(((torch.cat(colors) - view.rgb.reshape(-1, 3)) ** 2).mean())
+    errors = [((render_view(fields, view, config) - view.rgb.reshape(-1, 3)) ** 2).mean() for view in views]
     return float(-10 * torch.log10(torch.stack(errors).mean()))
 
 
