@@ -76,6 +76,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="A smaller example, no real photos, no COLMAP CLI.")
     args = parser.parse_args()
+    commit = _commit()  # at the start: the code that runs, even if the tree moves on meanwhile
     spec = ExampleSpec(frames=30, width=240, height=180) if args.quick else ExampleSpec()
     rows = []
     with tempfile.TemporaryDirectory() as folder:
@@ -107,7 +108,7 @@ def main() -> None:
         "host": socket.gethostname(),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.platform()}",
         "python": platform.python_version(),
-        "commit": _commit(),
+        "commit": commit,
         "command": " ".join(["python", *sys.argv]),
         "rows": rows,
         "quality": quality_rows,

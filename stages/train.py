@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
 
 from capture2mesh.engine import Stage, StageContext, runtime, setting
-from capture2mesh.engine.report import Section, image, table
+from capture2mesh.engine.report import Section, image, image_file, table
 from capture2mesh.neural.config import FieldConfig, GridConfig, HiNeusConfig, RenderConfig, TrainConfig
 
 
@@ -61,11 +62,11 @@ def train_config(params: TrainParams) -> TrainConfig:
 
 class TrainStage(Stage):
     name = "train"
-    version = "2"
+    version = "3"
     summary = "Train the SDF and colour fields with Hi-NeuS (no masks)."
     Params = TrainParams
     inputs = ("normalize",)
-    outputs = ("model.pt", "train_config.json", "train_log.jsonl")
+    outputs = ("model.pt", "train_config.json", "train_log.jsonl", "previews/")
     gpu = True
     key_figures = ("steps", "seconds", "samples_per_second", "psnr_holdout")
 
@@ -98,6 +99,11 @@ class TrainStage(Stage):
         ctx.output("train_config.json").write_text(json.dumps(config_dict(config), indent=2))
         log = ctx.resume_dir / "train_log.jsonl"
         ctx.output("train_log.jsonl").write_text(log.read_text() if log.exists() else "")
+        previews = ctx.resume_dir / "previews"
+        if previews.is_dir():
+            shutil.copytree(previews, ctx.output("previews"))
+        else:
+            ctx.output("previews/x").parent.mkdir(exist_ok=True)
         return {"device": device.type, "steps": result.steps, "seconds": result.seconds,
                 "samples_per_second": result.samples_per_second, "psnr_holdout": result.psnr_holdout,
                 "holdout_views": result.holdout_views, "inv_s": round(result.inv_s, 2),
@@ -108,5 +114,9 @@ class TrainStage(Stage):
 
         rows = [(k, figures[k]) for k in ("steps", "seconds", "samples_per_second", "psnr_holdout", "inv_s", "device")
                 if k in figures]
+        previews = "".join(image_file(path, "normals", caption=f"step {int(path.stem.split('_')[1])}")
+                           for path in sorted((folder / "previews").glob("step_*.png")))
         return [Section("Training", image(training_curves_png(folder / "train_log.jsonl"), alt="training curves")
-                        + table(rows, ("figure", "value")))]
+                        + table(rows, ("figure", "value"))
+                        + (f"<p>Normals of a held-out view while training</p><div class=\"grid\">{previews}</div>"
+                           if previews else ""))]

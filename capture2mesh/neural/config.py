@@ -103,6 +103,9 @@ class TrainConfig:
     """Held-out views are rendered at this size for PSNR (full renders cost minutes on a CPU)."""
     checkpoint_every: int = 250
     log_every: int = 25
+    preview_every: int = 200
+    """A normal-map preview of the first held-out view every this many steps (0: none)."""
+    preview_max_side: int = 96
     model: FieldConfig = field(default_factory=FieldConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
     hi_neus: HiNeusConfig = field(default_factory=HiNeusConfig)

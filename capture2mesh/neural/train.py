@@ -21,6 +21,7 @@ from capture2mesh.neural import hi_neus
 from capture2mesh.neural.config import TrainConfig
 from capture2mesh.neural.data import RayBank, View, load_views, split_views
 from capture2mesh.neural.fields import Fields
+from capture2mesh.neural.previews import normal_map, save_normal_map
 from capture2mesh.neural.rendering import render_rays
 
 CHECKPOINT = "checkpoint.pt"
@@ -85,6 +86,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
     history: list[dict] = []
     log_path = resume_dir / "train_log.jsonl"
     samples_per_ray = config.render.coarse_samples + config.render.fine_samples
+    preview = load_held_out(capture, held_out[:1], config.preview_max_side, device) if config.preview_every else []
     began, last = time.perf_counter(), {}
     for step in range(start, config.steps):
         for group, rate in zip(optimizer.param_groups, base_rates):
@@ -139,11 +141,14 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
                 handle.write(json.dumps(terms) + "\n")
         if (step + 1) % config.checkpoint_every == 0:
             _save_checkpoint(checkpoint, step + 1, fields, optimizer)
+        if preview and (step + 1) % config.preview_every == 0:
+            save_normal_map(resume_dir / "previews" / f"step_{step + 1:06d}.png",
+                            normal_map(fields, preview[0], config.render))
         if on_step:
             on_step(step + 1, terms)
     seconds = time.perf_counter() - began
     steps_run = config.steps - start
-    psnr = evaluate_psnr(fields, load_held_out(capture, held_out, config, device), config) if held_out else None
+    psnr = evaluate_psnr(fields, load_held_out(capture, held_out, config.psnr_max_side, device), config) if held_out else None
     return fields, TrainResult(
         config.steps, round(seconds, 2),
         round(steps_run * config.rays_per_step * samples_per_ray / max(seconds, 1e-9), 1),
@@ -151,10 +156,10 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         fields.variance.inv_s().detach().item(), psnr, len(held_out), start, history)
 
 
-def load_held_out(capture: Path, held_out: list[View], config: TrainConfig, device: torch.device) -> list[View]:
-    """The held-out views again, at the (smaller) PSNR resolution."""
+def load_held_out(capture: Path, held_out: list[View], max_side: int, device: torch.device) -> list[View]:
+    """The held-out views again, at a (smaller) evaluation resolution."""
     names = {view.name for view in held_out}
-    return [v for v in load_views(capture, config.psnr_max_side, device) if v.name in names]
+    return [v for v in load_views(capture, max_side, device) if v.name in names]
 
 
 def render_view(fields: Fields, view: View, config: TrainConfig, chunk: int = 2048) -> torch.Tensor:

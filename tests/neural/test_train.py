@@ -79,3 +79,13 @@ def test_every_backbone_trains_reproducibly_with_hi_neus(unit_capture, tmp_path,
     if model.backbone == "neuralangelo":
         assert all("curvature" in row for row in results[0].history)
         assert fields.sdf.encoding.active_levels == model.grid.levels  # 1 level at step 0, all by step 3
+
+
+def test_normal_map_previews_show_the_surface_taking_shape(unit_capture, tmp_path):
+    from PIL import Image
+
+    train(unit_capture, tmp_path, replace(TINY, preview_every=2, preview_max_side=24), torch.device("cpu"))
+    previews = sorted((tmp_path / "previews").glob("step_*.png"))
+    assert [p.name for p in previews] == ["step_000002.png", "step_000004.png", "step_000006.png"]
+    image = np.asarray(Image.open(previews[-1]))
+    assert image.shape == (18, 24, 3) and image.std() > 1  # the sphere's normals, not a blank frame
