@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Literal
 
 from capture2mesh.engine import Stage, StageContext, setting
@@ -21,12 +22,12 @@ class CleanupParams:
 
 class CleanupStage(Stage):
     name = "cleanup"
-    version = "3"
+    version = "4"
     summary = "Remove ground, floaters and background shell; repair; decimate to the detail budget."
     Params = CleanupParams
-    inputs = ("extract", "normalize")
+    inputs = ("extract", "normalize", "frames")
     outputs = ("mesh.ply",)
-    key_figures = ("faces", "components_kept", "faces_removed")
+    key_figures = ("faces", "components_kept", "faces_removed", "noise_percent")
 
     def run(self, ctx: StageContext, params: CleanupParams) -> dict[str, Any]:
         import trimesh
@@ -45,6 +46,27 @@ class CleanupStage(Stage):
         if len(mesh.faces) > 1.05 * budget:
             ctx.warn(f"decimation stopped at {len(mesh.faces)} faces, above the {params.detail} budget of {budget}")
         mesh.export(ctx.output("mesh.ply"))
-        return {"faces": int(len(mesh.faces)), "budget": budget, "raw_faces": int(len(raw.faces)),
+        noise = self._noise(ctx, raw, mesh)
+        return {**noise, "faces": int(len(mesh.faces)), "budget": budget, "raw_faces": int(len(raw.faces)),
                 "components": stats.components, "components_kept": stats.kept_components,
                 "ground_faces_removed": stats.ground_faces_removed, "faces_removed": stats.faces_removed}
+
+    @staticmethod
+    def _noise(ctx: StageContext, raw, mesh) -> dict[str, Any]:
+        """Noise% of the raw and the cleaned mesh, for captures that ship masks (never used to clean)."""
+        import cv2
+
+        from capture2mesh.evaluation.metrics import cull_by_visual_hull, projections_of
+
+        transforms = json.loads(ctx.input("normalize", "transforms.json").read_text())
+        projections, masks = [], []
+        for frame, projection in zip(transforms["frames"], projections_of(transforms)):
+            path = ctx.input("frames", "masks") / f"{Path(frame['file_path']).stem}.png"
+            if path.is_file():
+                projections.append(projection)
+                masks.append(cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) > 127)
+        if not masks:
+            return {}
+        return {"noise_percent_raw": round(cull_by_visual_hull(raw, projections, masks).noise_percent, 2),
+                "noise_percent": round(cull_by_visual_hull(mesh, projections, masks).noise_percent, 2),
+                "masked_views": len(masks)}

@@ -121,3 +121,15 @@ def test_real_phone_photos_are_posed(tmp_path, kind):
     assert frames["size"][1] > frames["size"][0]  # upright portrait frames
     assert poses["registered"] >= 0.9 * poses["total"]
     assert poses["mean_reprojection_error_px"] < 1.0
+
+
+def test_a_posed_capture_with_masks_reports_noise_without_using_the_masks(tiny_example, tmp_path):
+    """transforms.json input (poses given, COLMAP skipped); its masks only grade the result."""
+    result = runner.invoke(app, ["run", str(tiny_example), "--work", str(tmp_path / "work"), "--until", "cleanup",
+                                 "--set", "train.steps=60", "--set", "train.rays_per_step=128",
+                                 "--set", "train.image_max_side=120", "--set", "extract.resolution=48"])
+    assert result.exit_code == 0, result.output
+    status = json.loads(runner.invoke(app, ["status", "--work", str(tmp_path / "work"), "--json"]).output)
+    cleanup = next(row for row in status["stages"] if row["stage"] == "cleanup")["figures"]
+    assert cleanup["masked_views"] == 24
+    assert 0 <= cleanup["noise_percent"] <= cleanup["noise_percent_raw"] <= 100

@@ -17,6 +17,8 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from capture2mesh.cameras import OPENCV_TO_OPENGL
+
 
 @dataclass
 class ChamferResult:
@@ -72,6 +74,17 @@ class CullResult:
     noise_percent_area: float
     faces: int
     culled_faces: int
+
+
+def projections_of(transforms: dict) -> list[np.ndarray]:
+    """3×4 world → pixel matrices of a nerfstudio transforms.json (per-frame or shared intrinsics)."""
+    projections = []
+    for frame in transforms["frames"]:
+        fx, fy, cx, cy = (frame.get(key, transforms.get(key)) for key in ("fl_x", "fl_y", "cx", "cy"))
+        K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]])
+        camera_to_world = np.asarray(frame["transform_matrix"]) @ OPENCV_TO_OPENGL
+        projections.append(K @ np.linalg.inv(camera_to_world)[:3])
+    return projections
 
 
 def cull_by_visual_hull(mesh: trimesh.Trimesh, projections: list[np.ndarray], masks: list[np.ndarray],

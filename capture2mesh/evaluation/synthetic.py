@@ -19,18 +19,15 @@ import cv2
 import numpy as np
 import trimesh
 
-from capture2mesh.cameras import OPENCV_TO_OPENGL
 from capture2mesh.capture.alignment import pose_errors
-from capture2mesh.evaluation.metrics import chamfer, cull_by_visual_hull, sample_surface
+from capture2mesh.evaluation.metrics import chamfer, cull_by_visual_hull, projections_of, sample_surface
 
 
 def _cameras_and_masks(capture: Path) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    data = json.loads((capture / "transforms.json").read_text())
-    K = np.array([[data["fl_x"], 0, data["cx"]], [0, data["fl_y"], data["cy"]], [0, 0, 1]])
+    transforms = json.loads((capture / "transforms.json").read_text())
     projections, masks = [], []
-    for frame in data["frames"]:
-        camera_to_world = np.asarray(frame["transform_matrix"]) @ OPENCV_TO_OPENGL
-        projections.append(K @ np.linalg.inv(camera_to_world)[:3])
+    for frame, projection in zip(transforms["frames"], projections_of(transforms)):
+        projections.append(projection)
         masks.append(cv2.imread(str(capture / frame["mask_path"]), cv2.IMREAD_GRAYSCALE) > 127)
     return projections, masks
 
