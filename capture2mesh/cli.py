@@ -1,4 +1,4 @@
-"""The command line: `capture2mesh run|stage|status|pipelines|example`.
+"""The command line: `capture2mesh run|stage|status|pipelines` here, `example|eval|psnr|batch` in commands.py.
 
 Exit codes: 0 ok, 1 a stage failed, 2 bad usage or bad input, 130 interrupted.
 """
@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import functools
 import json
-import os
 import shutil
 import signal
 import traceback
@@ -27,7 +26,7 @@ from capture2mesh.engine.pipeline import load_preset, parse_overrides, presets
 from capture2mesh.engine.runner import (
     RunOptions, RunRecord, StageOutcome, run_pipeline, stage_status,
 )
-from capture2mesh.errors import EXIT_INTERRUPTED, EXIT_STAGE_FAILED, InputError, StageFailed, UserFacingError
+from capture2mesh.errors import EXIT_INTERRUPTED, EXIT_STAGE_FAILED, InputError, UserFacingError
 
 app = typer.Typer(
     name="capture2mesh",
@@ -304,203 +303,8 @@ def list_pipelines(
         session.console.print(table)
 
 
-@app.command()
-@_guarded
-def example(
-    ctx: typer.Context,
-    out_dir: Path = typer.Argument(..., help="Folder to write the example capture into."),
-    frames: int = typer.Option(60, help="Number of video frames."),
-    width: int = typer.Option(320, help="Frame width in pixels."),
-    height: int = typer.Option(240, help="Frame height in pixels."),
-    seed: int = typer.Option(0, help="Random seed (same seed, same capture)."),
-    mesh: Optional[Path] = typer.Option(None, help="A textured mesh (OBJ/PLY/GLB, y-up) to render instead of the procedural object."),
-    supersample: int = typer.Option(2, help="Antialiasing: rays per pixel along each axis."),
-) -> None:
-    """Render the bundled example capture: an orbit video of a textured object, with ground truth."""
-    from capture2mesh.synthetic.render import ExampleSpec, render_example
-
-    session: Session = ctx.obj
-    if frames < 2 or width < 16 or height < 16 or width % 2 or height % 2 or supersample < 1:
-        raise InputError("Bad example size.", "Use --frames ≥ 2 and even --width/--height ≥ 16.")
-    if mesh is not None and not mesh.exists():
-        raise InputError(f"The mesh {mesh} does not exist.", "Check the path.")
-    spec = ExampleSpec(frames=frames, width=width, height=height, seed=seed,
-                       mesh=str(mesh) if mesh else None, supersample=supersample)
-    temporary = out_dir.with_name(f".{out_dir.name}.partial")
-    shutil.rmtree(temporary, ignore_errors=True)
-    try:
-        with _frame_progress(session, frames) as tick:
-            render_example(temporary, spec, on_frame=tick)
-    except BaseException:
-        shutil.rmtree(temporary, ignore_errors=True)
-        raise
-    if out_dir.exists():
-        shutil.rmtree(out_dir)
-    temporary.rename(out_dir)
-    session.console.print(f"[bold green]wrote[/bold green] {out_dir / 'video.mp4'} and its ground truth")
-
-
-@app.command("eval")
-@_guarded
-def evaluate_mesh(
-    ctx: typer.Context,
-    mesh: Path = typer.Argument(..., help="The mesh to grade (PLY/OBJ/GLB); use the raw mesh for unmasked CD."),
-    gt: Path = typer.Option(..., "--gt", help="Ground truth: a mesh or a point cloud (PLY)."),
-    cameras: Optional[Path] = typer.Option(None, "--cameras", help="cameras_sphere.npz or a NeuS/DTU folder: enables masked CD and Noise%."),
-    masks: Optional[Path] = typer.Option(None, "--masks", help="Mask folder, one per camera in name order [default: the folder's mask/]."),
-    space: str = typer.Option("unit", "--space", help="With --cameras: 'unit' (mesh in the normalized sphere, moved to world units by scale_mat, DTU layout) or 'world'."),
-    downsample: float = typer.Option(0.2, "--downsample", help="Sampling spacing (DTU: 0.2 mm; for unit-sphere scenes about 0.002)."),
-    max_dist: float = typer.Option(20.0, "--max-dist", help="Distances beyond this are dropped, not clamped (DTU: 20 mm; unit scenes about 0.2)."),
-    tau: float = typer.Option(1.0, "--tau", help="F-score threshold, in the same units."),
-    dilation: int = typer.Option(12, "--dilation", help="Mask dilation in pixels before culling."),
-    as_json: bool = typer.Option(False, "--json", help="Print machine-readable JSON."),
-) -> None:
-    """Grade a mesh with the paper's metrics: Chamfer (DTU protocol), F-score, masked CD, Noise%."""
-    from capture2mesh.evaluation.evaluate import evaluate
-
-    session: Session = ctx.obj
-    for path, what in ((mesh, "mesh"), (gt, "ground truth")):
-        if not path.exists():
-            raise InputError(f"The {what} {path} does not exist.", "Check the path.")
-    if space not in ("unit", "world"):
-        raise InputError(f"Bad --space '{space}'.", "Use 'unit' or 'world'.")
-    report = evaluate(mesh, gt, cameras, masks, space, downsample, max_dist, tau, dilation)
-    if as_json:
-        typer.echo(json.dumps(report, indent=2))
-        return
-    table = Table(title=f"{mesh.name} vs {gt.name}")
-    for column in ("metric", "unmasked", "masked"):
-        table.add_column(column)
-    for key in ("accuracy", "completeness", "overall", "precision", "recall", "fscore"):
-        masked = report.get("masked") or {}
-        table.add_row(key, f"{report['unmasked'][key]:.4f}", f"{masked[key]:.4f}" if key in masked else "")
-    if "noise_percent" in report:
-        table.add_row("Noise% (faces / area)", f"{report['noise_percent']:.2f} / {report['noise_percent_area']:.2f}", "")
-    session.console.print(table)
-
-
-@app.command()
-@_guarded
-def psnr(
-    ctx: typer.Context,
-    work: Path = typer.Option(..., "--work", "-w", help="Work directory of a run that finished training."),
-    masks: Optional[Path] = typer.Option(None, "--masks", help="Masks by frame name, for the masked PSNR [default: the capture's own, if any]."),
-    max_side: int = typer.Option(160, "--max-side", help="Held-out frames are rendered at this longest side."),
-    as_json: bool = typer.Option(False, "--json", help="Print machine-readable JSON."),
-) -> None:
-    """PSNR of the trained model on its held-out frames: whole frame, and masked where masks exist."""
-    from capture2mesh.evaluation.psnr import held_out_psnr
-    from capture2mesh.neural.device import resolve_device
-
-    session: Session = ctx.obj
-    if masks is not None and not masks.is_dir():
-        raise InputError(f"The mask folder {masks} does not exist.", "Pass a folder of masks named like the frames.")
-    report = held_out_psnr(work, masks, max_side, resolve_device("auto"))
-    if as_json:
-        typer.echo(json.dumps(report, indent=2))
-        return
-    masked = f", masked {report['psnr_masked']:.2f} dB over {report['masked_views']} views" if report["psnr_masked"] else ""
-    session.console.print(f"held-out PSNR {report['psnr']:.2f} dB over {report['held_out_views']} views{masked}",
-                          highlight=False)
-
-
-@app.command()
-@_guarded
-def batch(
-    ctx: typer.Context,
-    folder: Path = typer.Argument(..., help="A folder of captures: videos, image folders, transforms.json or NeuS folders."),
-    out: Path = typer.Option(..., "--out", "-o", help="Output folder: <name>.glb per capture, batch.json, work/."),
-    preset: Optional[str] = typer.Option(None, "--preset", "-p", help="Pipeline preset [default: full with a GPU, else preview]."),
-    set_: List[str] = typer.Option([], "--set", help="Override a parameter for every capture: STAGE.PARAM=VALUE (repeatable)."),
-    jobs: int = typer.Option(1, "--jobs", "-j", help="Captures processed at the same time."),
-    threads: int = typer.Option(0, "--threads", help="Threads per job [default: this machine's cores / jobs]."),
-    executor: str = typer.Option("local", "--executor", help="'local' (child processes here) or 'ray' (Ray tasks)."),
-    address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address (e.g. 'auto'); default: a local Ray instance."),
-    formats: str = typer.Option("glb", "--formats", help="Comma-separated product formats to write per capture."),
-) -> None:
-    """Process every capture in a folder; one failure never stops the others, and a re-run
-    resumes from each capture's stage cache."""
-    from capture2mesh.batch.discover import discover
-    from capture2mesh.batch.driver import BATCH_RECORD, BatchPlan, run_batch
-    from capture2mesh.batch.tasks import plan_segments
-
-    session: Session = ctx.obj
-    if jobs < 1 or threads < 0:
-        raise InputError("Bad --jobs or --threads.", "Use --jobs ≥ 1 and --threads ≥ 0.")
-    if executor not in ("local", "ray"):
-        raise InputError(f"Unknown executor '{executor}'.", "Use --executor local or --executor ray.")
-    captures = discover(folder, skip=(out,))
-    preset_name = preset or _default_preset()
-    pipeline = load_preset(preset_name)
-    overrides = parse_overrides(set_)
-    configured = pipeline.configure(overrides)
-    suffixes = [f".{f.strip().lower().lstrip('.')}" for f in formats.split(",") if f.strip()]
-    for suffix in suffixes:
-        _check_out(pipeline.products, Path(f"x{suffix}"), preset_name, configured[-1].name)
-    runner = _batch_executor(executor, address)
-    plan = BatchPlan(preset=preset_name, overrides=tuple(set_), products={s: pipeline.products[s] for s in suffixes},
-                     segments=plan_segments(configured, split_gpu_stages=runner.gpus > 0),
-                     threads=threads or max(1, (os.cpu_count() or 1) // jobs))
-    session.console.print(f"{len(captures)} captures, preset {preset_name}, {jobs} at a time, "
-                          f"{plan.threads} threads each, executor {runner.name}", highlight=False)
-    try:
-        results = run_batch(captures, plan, runner, out, jobs, on_result=_print_capture(session))
-    finally:
-        runner.close()
-    _batch_table(session, results)
-    session.console.print(f"batch record: {out / BATCH_RECORD}")
-    failed = [r.name for r in results if r.status != "done"]
-    if failed:
-        raise StageFailed(f"{len(failed)} of {len(results)} captures failed: {', '.join(failed)}.",
-                          f"See the errors above and each capture's log in {out / 'work'}/<name>/.")
-
-
-def _batch_executor(kind: str, address: Optional[str]):
-    from capture2mesh.batch.executors import LocalExecutor, RayExecutor, local_gpu_count
-
-    return RayExecutor(address) if kind == "ray" else LocalExecutor(local_gpu_count())
-
-
-def _print_capture(session: Session) -> Callable[[Any], None]:
-    def show(result: Any) -> None:
-        if result.status == "done":
-            ran = ", ".join(result.recomputed) or "nothing (all cached)"
-            session.console.print(f"[green]done[/green] [bold]{result.name}[/bold] ({result.seconds:.0f} s; "
-                                  f"computed: {ran}) → {', '.join(result.outputs)}", highlight=False)
-        elif result.status == "failed":
-            session.console.print(f"[red]failed[/red] [bold]{result.name}[/bold] at {result.failed_stage}: "
-                                  f"{result.error}", highlight=False, soft_wrap=True)
-    return show
-
-
-def _batch_table(session: Session, results: list) -> None:
-    table = Table(title="batch")
-    for column in ("capture", "status", "time", "posed", "faces", "error"):
-        table.add_column(column)
-    for result in results:
-        registered, total = result.figure("poses", "registered"), result.figure("poses", "total")
-        table.add_row(result.name, result.status, f"{result.seconds:.0f} s",
-                      f"{registered}/{total}" if registered is not None else "",
-                      str(result.figure("export", "faces") or ""), result.error or "")
-    session.console.print(table)
-
-
-class _frame_progress:
-    """A progress bar over rendered frames; yields a callable that advances it."""
-
-    def __init__(self, session: Session, total: int):
-        from rich.progress import Progress
-
-        self.progress = Progress(console=session.console, transient=True, disable=session.quiet)
-        self.total = total
-
-    def __enter__(self) -> Callable[[int], None]:
-        self.progress.start()
-        task = self.progress.add_task("rendering example", total=self.total)
-        return lambda _index: self.progress.advance(task)
-
-    def __exit__(self, *exc: object) -> None:
-        self.progress.stop()
+# The other commands (example, eval, psnr, batch) live in commands.py; importing it registers them.
+from capture2mesh import commands  # noqa: E402,F401
 
 
 def main() -> None:
