@@ -129,7 +129,7 @@ def batch(
     threads: int = typer.Option(0, "--threads", help="Threads per job [default: this machine's cores / jobs]."),
     executor: str = typer.Option("local", "--executor", help="'local' (child processes here) or 'ray' (Ray tasks)."),
     address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address (e.g. 'auto'); default: a local Ray instance."),
-    formats: str = typer.Option("glb", "--formats", help="Comma-separated product formats to write per capture."),
+    formats: str = typer.Option("glb,usdz", "--formats", help="Comma-separated product formats to write per capture."),
 ) -> None:
     """Process every capture in a folder; one failure never stops the others, and a re-run
     resumes from each capture's stage cache."""

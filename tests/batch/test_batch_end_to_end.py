@@ -55,11 +55,12 @@ def test_batch_makes_two_glbs_and_one_clear_failure_then_recomputes_nothing(tiny
     assert set(record) == {"mug", "toy", "broken"}
     assert record["broken"]["status"] == "failed" and record["broken"]["failed_stage"] == "frames"
     assert "Cannot read broken.mp4" in record["broken"]["error"]
-    assert not (out / "broken.glb").exists()
+    assert not (out / "broken.glb").exists() and not (out / "broken.usdz").exists()
     for name in ("mug", "toy"):
         assert record[name]["status"] == "done"
         assert {row["state"] for row in record[name]["stages"]} == {"ran"}
         mesh = trimesh.load(out / f"{name}.glb", force="mesh")
+        assert (out / f"{name}.usdz").stat().st_size > 0  # GLB and USDZ by default
         assert len(mesh.faces) == record[name]["stages"][-1]["figures"]["faces"] > 500
         assert (out / "work" / name / "batch.log").stat().st_size > 0
 
