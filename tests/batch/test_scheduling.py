@@ -65,3 +65,52 @@ def test_segments_split_around_the_gpu_stage_only_when_there_are_gpus():
     assert [(s.stages, s.gpu) for s in split] == [
         (("frames", "poses", "normalize"), False), (("train",), True),
         (("extract", "cleanup", "bake", "export"), False)]
+
+
+class _FailingExecutor:
+    name = "fake"
+
+    def __init__(self, returncode: int):
+        self.returncode = returncode
+
+    def run(self, task, gpu):
+        return SegmentResult(self.returncode, [{"stage": "frames", "state": "ran", "figures": {"kept": 3}}],
+                             "Stage 'poses' failed: too few matches. Film more slowly.", 0.1)
+
+    def cancel(self):
+        pass
+
+
+def _plan():
+    from capture2mesh.batch.driver import BatchPlan
+
+    configured = load_preset("preview").configure({})
+    return BatchPlan(preset="preview", overrides=(), segments=plan_segments(configured, False),
+                     products={".glb": ("export", "model.glb")}, threads=1)
+
+
+def test_a_failed_capture_reports_its_stage_and_leaves_no_stale_product(tmp_path):
+    from capture2mesh.batch.discover import Capture
+    from capture2mesh.batch.driver import process_capture
+
+    (tmp_path / "toy.glb").write_bytes(b"an older result")
+    result = process_capture(Capture("toy", tmp_path / "toy.mp4", "video"), _plan(), _FailingExecutor(1), tmp_path)
+    assert result.status == "failed" and result.failed_stage == "poses" and "too few matches" in result.error
+    assert result.stages[0]["figures"] == {"kept": 3} and not (tmp_path / "toy.glb").exists()
+
+
+def test_an_interrupted_capture_keeps_its_earlier_product(tmp_path):
+    from capture2mesh.batch.discover import Capture
+    from capture2mesh.batch.driver import process_capture
+
+    (tmp_path / "toy.glb").write_bytes(b"an older result")
+    result = process_capture(Capture("toy", tmp_path / "toy.mp4", "video"), _plan(), _FailingExecutor(130), tmp_path)
+    assert result.status == "interrupted" and (tmp_path / "toy.glb").exists()
+
+
+def test_the_error_paragraph_is_taken_from_the_cli_output():
+    from capture2mesh.batch.tasks import _error_paragraph
+
+    assert _error_paragraph("noise\nerror Cannot read x.mp4 as a video. Pass an mp4.\n") == \
+        "Cannot read x.mp4 as a video. Pass an mp4."
+    assert _error_paragraph("Segmentation fault\n") == "Segmentation fault"
