@@ -49,6 +49,18 @@ class GridEncoding(nn.Module):
             encoded = encoded * mask.to(encoded.dtype)
         return encoded
 
+    def native_jacobian(self, x: torch.Tensor) -> torch.Tensor | None:
+        """d encoding / d x (N × levels·features × 3) from the compiled kernel, differentiable in the
+        table; None where the kernel cannot serve (not on the CPU, or not compiled)."""
+        kernel = native_grid.load() if self.config.native and x.device.type == "cpu" else None
+        if kernel is None or x.requires_grad or x.dtype != torch.float32:
+            return None
+        jacobian = native_grid.GridFunction.apply(x, self.table, kernel, self._native_meta(), True)
+        if self.active_levels < self.config.levels:
+            mask = (torch.arange(self.config.levels) < self.active_levels).repeat_interleave(self.config.features)
+            jacobian = jacobian * mask.to(jacobian.dtype)[None, :, None]
+        return jacobian
+
     @property
     def finest_active_resolution(self) -> int:
         return self.resolutions[max(0, min(self.active_levels, self.config.levels) - 1)]

@@ -61,10 +61,35 @@ class SDFField(nn.Module):
         """SDF, feature, ∇f and (numerical gradients only, else None) the Laplacian Δf."""
         if self.config.gradient == "numerical" or self.config.backbone == "neuralangelo":
             return self._numerical(x, create_graph)
+        if self.config.backbone == "ngp" and not x.requires_grad:
+            derivatives = self._analytic_native(x, create_graph)
+            if derivatives is not None:
+                return derivatives
         with torch.enable_grad():
             x = x if x.requires_grad else x.detach().requires_grad_(True)
             sdf, feature = self.forward(x)
             gradient = torch.autograd.grad(sdf.sum(), x, create_graph=create_graph)[0]
+        return sdf, feature, gradient, None
+
+    def _analytic_native(self, x: torch.Tensor, create_graph: bool):
+        """Exact ∇f with the grid's Jacobian from the compiled kernel, by the chain rule:
+        ∇f = ∂MLP/∂x + J_gridᵀ ∂MLP/∂encoding · ½ (grid coordinates are (x + 1)/2) + x/|x|.
+        Only the small MLP is differentiated twice; None where the kernel cannot serve."""
+        grid_x = ((x + 1) / 2).clamp(0, 1 - 1e-6)
+        jacobian = self.encoding.native_jacobian(grid_x)
+        if jacobian is None:
+            return None
+        with torch.enable_grad():
+            net_input = torch.cat([x, self.encoding(grid_x)], dim=-1)
+            if not net_input.requires_grad:
+                net_input.requires_grad_(True)
+            out = self.net(net_input)
+            slope = torch.autograd.grad(out[:, 0].sum(), net_input, create_graph=create_graph)[0]
+        radial = x / x.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        gradient = slope[:, :3] + 0.5 * torch.einsum("nkd,nk->nd", jacobian, slope[:, 3:]) + radial
+        sdf, feature = out[:, 0] + x.norm(dim=-1) - self.config.init_radius, out[:, 1:]
+        if not create_graph:
+            sdf, feature, gradient = sdf.detach(), feature.detach(), gradient.detach()
         return sdf, feature, gradient, None
 
     def _numerical(self, x: torch.Tensor, create_graph: bool):

@@ -72,3 +72,30 @@ def test_numerical_gradient_trains_the_grid_through_the_eikonal_term():
     _, _, gradient, _ = field.with_derivatives(torch.rand(256, 3) - 0.5)
     ((gradient.norm(dim=-1) - 1) ** 2).mean().backward()
     assert field.encoding.table.grad is not None and field.encoding.table.grad.abs().sum() > 0
+
+
+def _random_field(activation: str) -> SDFField:
+    torch.manual_seed(1)
+    field = SDFField(FieldConfig(gradient="analytic", activation=activation,
+                                 grid=GridConfig(levels=5, log2_table=12, base_resolution=4, max_resolution=96)))
+    with torch.no_grad():
+        field.encoding.table.normal_(0, 0.5)
+        field.net[-1].weight.normal_(0, 0.3)
+    return field
+
+
+@pytest.mark.parametrize("activation", ["relu", "softplus"])
+def test_native_analytic_gradient_equals_autograd_and_so_does_the_eikonal_backward(activation):
+    field = _random_field(activation)
+    x = torch.rand(3000, 3) * 1.6 - 0.8
+    native = field.with_derivatives(x)  # the kernel's Jacobian
+    reference = field.with_derivatives(x.clone().requires_grad_(True))  # autograd, double backward
+    torch.testing.assert_close(native[0], reference[0], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(native[2], reference[2], atol=1e-4, rtol=1e-4)
+    grads = []
+    for sdf, _, gradient, _ in (native, reference):
+        field.zero_grad()
+        (((gradient.norm(dim=-1) - 1) ** 2).mean() + sdf.abs().mean()).backward(retain_graph=True)
+        grads.append((field.encoding.table.grad.clone(), field.net[0].weight.grad.clone()))
+    torch.testing.assert_close(grads[0][0], grads[1][0], atol=1e-4, rtol=1e-3)
+    torch.testing.assert_close(grads[0][1], grads[1][1], atol=1e-4, rtol=1e-3)

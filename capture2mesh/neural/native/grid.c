@@ -20,6 +20,7 @@
 typedef struct {
     int64_t index[8];
     float weight[8];
+    float slope[8][3]; /* d weight / d position, per grid-unit coordinate (x, y, z in [0, 1)) */
 } Corners;
 
 static inline void corners_of(const float *p, int resolution, int64_t size, int64_t offset, int dense,
@@ -38,7 +39,12 @@ static inline void corners_of(const float *p, int resolution, int64_t size, int6
             index = ((uint64_t)cx) ^ ((uint64_t)cy * PRIME_Y) ^ ((uint64_t)cz * PRIME_Z);
         }
         c->index[k] = offset + (int64_t)(index % (uint64_t)size);
-        c->weight[k] = ((k >> 2) & 1 ? fx : 1.0f - fx) * ((k >> 1) & 1 ? fy : 1.0f - fy) * (k & 1 ? fz : 1.0f - fz);
+        float wx = (k >> 2) & 1 ? fx : 1.0f - fx, wy = (k >> 1) & 1 ? fy : 1.0f - fy, wz = k & 1 ? fz : 1.0f - fz;
+        c->weight[k] = wx * wy * wz;
+        float r = (float)resolution; /* d frac / d position */
+        c->slope[k][0] = ((k >> 2) & 1 ? r : -r) * wy * wz;
+        c->slope[k][1] = ((k >> 1) & 1 ? r : -r) * wx * wz;
+        c->slope[k][2] = (k & 1 ? r : -r) * wx * wy;
     }
 }
 
@@ -77,6 +83,50 @@ void grid_backward(const float *x, int64_t n, const float *grad_out, int feature
                 for (int k = 0; k < 8; k++) {
                     float *row = mine + c.index[k] * features;
                     for (int f = 0; f < features; f++) row[f] += c.weight[k] * g[f];
+                }
+            }
+        }
+    }
+}
+
+/* d out[i, l·F + f] / d x[i, d], written as jacobian[(i·L·F + l·F + f)·3 + d]: the encoding is
+ * linear in the table, so this is Σ_k slope_k · table[corner_k] (used for analytic ∇f). */
+void grid_jacobian(const float *x, int64_t n, const float *table, int features, int levels,
+                   const int32_t *resolution, const int64_t *offset, const int64_t *size, const uint8_t *dense,
+                   float *jacobian, int threads) {
+#pragma omp parallel for schedule(static) num_threads(threads)
+    for (int64_t i = 0; i < n; i++) {
+        Corners c;
+        for (int l = 0; l < levels; l++) {
+            float *j = jacobian + (i * levels + l) * features * 3;
+            memset(j, 0, sizeof(float) * features * 3);
+            corners_of(x + 3 * i, resolution[l], size[l], offset[l], dense[l], &c);
+            for (int k = 0; k < 8; k++) {
+                const float *row = table + c.index[k] * features;
+                for (int f = 0; f < features; f++)
+                    for (int d = 0; d < 3; d++) j[f * 3 + d] += c.slope[k][d] * row[f];
+            }
+        }
+    }
+}
+
+/* The table's gradient of Σ grad_jacobian · jacobian, into per-thread copies as grid_backward. */
+void grid_jacobian_backward(const float *x, int64_t n, const float *grad_jacobian, int features, int levels,
+                            const int32_t *resolution, const int64_t *offset, const int64_t *size,
+                            const uint8_t *dense, float *grad_table, int threads, int64_t rows) {
+#pragma omp parallel num_threads(threads)
+    {
+        float *mine = grad_table + (int64_t)omp_get_thread_num() * rows * features;
+#pragma omp for schedule(static)
+        for (int64_t i = 0; i < n; i++) {
+            Corners c;
+            for (int l = 0; l < levels; l++) {
+                const float *g = grad_jacobian + (i * levels + l) * features * 3;
+                corners_of(x + 3 * i, resolution[l], size[l], offset[l], dense[l], &c);
+                for (int k = 0; k < 8; k++) {
+                    float *row = mine + c.index[k] * features;
+                    for (int f = 0; f < features; f++)
+                        row[f] += c.slope[k][0] * g[f * 3] + c.slope[k][1] * g[f * 3 + 1] + c.slope[k][2] * g[f * 3 + 2];
                 }
             }
         }

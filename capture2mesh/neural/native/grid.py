@@ -70,26 +70,33 @@ class GridKernel:
         self._library = library
         arguments = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_void_p, ctypes.c_int, ctypes.c_int,
                      ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
-        library.grid_forward.argtypes = arguments
-        library.grid_backward.argtypes = arguments + [ctypes.c_int64]
-        library.grid_forward.restype = library.grid_backward.restype = None
+        for name in ("grid_forward", "grid_jacobian"):
+            getattr(library, name).argtypes = arguments
+        for name in ("grid_backward", "grid_jacobian_backward"):
+            getattr(library, name).argtypes = arguments + [ctypes.c_int64]
+        for name in ("grid_forward", "grid_jacobian", "grid_backward", "grid_jacobian_backward"):
+            getattr(library, name).restype = None
 
     @staticmethod
     def _layout(meta: "GridMeta") -> tuple:
         return (meta.features, meta.levels, _pointer(meta.resolution), _pointer(meta.offset),
                 _pointer(meta.size), _pointer(meta.dense))
 
-    def forward(self, x: torch.Tensor, table: torch.Tensor, meta: "GridMeta") -> torch.Tensor:
-        out = torch.empty(len(x), meta.levels * meta.features, dtype=torch.float32)
-        self._library.grid_forward(_pointer(x), len(x), _pointer(table), *self._layout(meta), _pointer(out),
-                                   torch.get_num_threads())
+    def forward(self, x: torch.Tensor, table: torch.Tensor, meta: "GridMeta", jacobian: bool = False) -> torch.Tensor:
+        """The encoding (N × L·F) or, with `jacobian`, its derivative in x (N × L·F × 3)."""
+        shape = (len(x), meta.levels * meta.features) + ((3,) if jacobian else ())
+        out = torch.empty(shape, dtype=torch.float32)
+        kernel = self._library.grid_jacobian if jacobian else self._library.grid_forward
+        kernel(_pointer(x), len(x), _pointer(table), *self._layout(meta), _pointer(out), torch.get_num_threads())
         return out
 
-    def backward(self, x: torch.Tensor, grad_out: torch.Tensor, meta: "GridMeta", rows: int) -> torch.Tensor:
+    def backward(self, x: torch.Tensor, grad_out: torch.Tensor, meta: "GridMeta", rows: int,
+                 jacobian: bool = False) -> torch.Tensor:
+        """The table's gradient, given the gradient of the encoding (or of its Jacobian)."""
         threads = max(1, min(torch.get_num_threads(), len(x) // 4096 + 1))
         per_thread = torch.zeros(threads, rows, meta.features, dtype=torch.float32)
-        self._library.grid_backward(_pointer(x), len(x), _pointer(grad_out), *self._layout(meta),
-                                    _pointer(per_thread), threads, rows)
+        kernel = self._library.grid_jacobian_backward if jacobian else self._library.grid_backward
+        kernel(_pointer(x), len(x), _pointer(grad_out), *self._layout(meta), _pointer(per_thread), threads, rows)
         return per_thread.sum(0) if threads > 1 else per_thread[0]
 
 
@@ -105,17 +112,19 @@ class GridMeta:
 
 
 class GridFunction(torch.autograd.Function):
-    """encoding(x; table): differentiable in the table only (x must not require grad)."""
+    """encoding(x; table), or with `jacobian` its derivative in x: both linear in the table and
+    differentiable in it only (x must not require grad)."""
 
     @staticmethod
-    def forward(ctx, x: torch.Tensor, table: torch.Tensor, kernel: GridKernel, meta: GridMeta) -> torch.Tensor:
+    def forward(ctx, x: torch.Tensor, table: torch.Tensor, kernel: GridKernel, meta: GridMeta,
+                jacobian: bool = False) -> torch.Tensor:
         x, table = x.detach().contiguous().float(), table.detach().contiguous()
         ctx.save_for_backward(x)
-        ctx.kernel, ctx.meta, ctx.rows = kernel, meta, len(table)
-        return kernel.forward(x, table, meta)
+        ctx.kernel, ctx.meta, ctx.rows, ctx.jacobian = kernel, meta, len(table), jacobian
+        return kernel.forward(x, table, meta, jacobian)
 
     @staticmethod
     def backward(ctx, grad_out: torch.Tensor):
         (x,) = ctx.saved_tensors
-        grad_table = ctx.kernel.backward(x, grad_out.contiguous().float(), ctx.meta, ctx.rows)
-        return None, grad_table, None, None
+        grad_table = ctx.kernel.backward(x, grad_out.contiguous().float(), ctx.meta, ctx.rows, ctx.jacobian)
+        return None, grad_table, None, None, None
