@@ -86,9 +86,10 @@ def process_capture(capture: Capture, plan: BatchPlan, executor: Executor, outdi
                            overrides=plan.overrides, until=segment.last, threads=plan.threads,
                            log=(workdir / "batch.log").resolve())
         outcome = executor.run(task, segment.gpu)
-        result.stages += [dict(row, figures=_scalars(row.get("figures", {}))) for row in outcome.stages]
+        ours = [row for row in outcome.stages if row["stage"] in segment.stages]  # `--until` lists earlier ones too
+        result.stages += [dict(row, figures=_scalars(row.get("figures", {}))) for row in ours]
         if outcome.returncode != 0:
-            done = {row["stage"] for row in outcome.stages}
+            done = {row["stage"] for row in ours}
             result.failed_stage = next((s for s in segment.stages if s not in done), segment.last)
             result.status = INTERRUPTED if outcome.interrupted else FAILED
             result.error = outcome.error

@@ -114,3 +114,28 @@ def test_the_error_paragraph_is_taken_from_the_cli_output():
     assert _error_paragraph("noise\nerror Cannot read x.mp4 as a video. Pass an mp4.\n") == \
         "Cannot read x.mp4 as a video. Pass an mp4."
     assert _error_paragraph("Segmentation fault\n") == "Segmentation fault"
+
+
+def test_each_stage_is_recorded_once_when_the_gpu_stage_runs_in_its_own_segment(tmp_path):
+    from capture2mesh.batch.discover import Capture
+    from capture2mesh.batch.driver import BatchPlan, process_capture
+
+    configured = load_preset("preview").configure({})
+    names = [item.name for item in configured]
+
+    class Recording:
+        name = "fake"
+
+        def run(self, task, gpu):  # like `run --until`: every stage up to the segment's last
+            upto = names[:names.index(task.until) + 1]
+            return SegmentResult(0 if task.until != "train" else 1,
+                                 [{"stage": s, "state": "cached", "figures": {}} for s in upto], "broke", 0.1)
+
+        def cancel(self):
+            pass
+
+    plan = BatchPlan(preset="preview", overrides=(), segments=plan_segments(configured, True),
+                     products={".glb": ("export", "model.glb")}, threads=1)
+    result = process_capture(Capture("toy", tmp_path / "toy.mp4", "video"), plan, Recording(), tmp_path)
+    assert [row["stage"] for row in result.stages] == ["frames", "poses", "normalize", "train"]
+    assert result.status == "failed" and result.failed_stage == "train"
