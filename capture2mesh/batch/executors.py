@@ -92,7 +92,12 @@ class RayExecutor:
             options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
             if address is None:
                 options["num_cpus"] = os.cpu_count() or 1
-            ray.init(address=address, **options)
+            try:
+                ray.init(address=address, **options)
+            except (ConnectionError, RuntimeError, ValueError) as error:
+                raise InputError(f"Cannot start or reach Ray at {address or 'a local instance'}: {error}",
+                                 "Check --address (e.g. 'auto' on a cluster node, or ray://HOST:10001), "
+                                 "or use --executor local.") from error
         resources = ray.cluster_resources()
         self.gpus = int(resources.get("GPU", 0))
         self.cpus = int(resources.get("CPU", 1))
