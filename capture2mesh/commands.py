@@ -131,8 +131,7 @@ def batch(
     address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address (e.g. 'auto'); default: a local Ray instance."),
     formats: str = typer.Option("glb,usdz", "--formats", help="Comma-separated product formats to write per capture."),
 ) -> None:
-    """Process every capture in a folder; one failure never stops the others, and a re-run
-    resumes from each capture's stage cache."""
+    """Process every capture in a folder; one failure never stops the others; a re-run resumes."""
     from capture2mesh.batch.discover import discover
     from capture2mesh.batch.display import print_capture, summary_table
     from capture2mesh.batch.driver import BATCH_RECORD, BatchPlan, run_batch
