@@ -21,23 +21,35 @@ class IsolationStats:
     faces_removed: int
 
 
-def refine_ground_height(mesh: trimesh.Trimesh, estimate: float, search: float = 0.1, bin_size: float = 0.004,
-                         min_area_fraction: float = 0.02) -> float:
-    """The height of the reconstructed ground near the sparse-point estimate: the densest level of
-    the mesh's near-horizontal faces within ±`search` (by area). The sparse points' plane sits a
-    little off the surface the network learns; the mesh's own floor is what must be cut."""
+@dataclass
+class Floor:
+    height: float  # the reconstructed ground's densest level
+    top: float  # the highest level of the floor's contiguous flat layers (raised patches near the object)
+
+
+def find_floor(mesh: trimesh.Trimesh, estimate: float, search: float = 0.1, bin_size: float = 0.004,
+               min_area_fraction: float = 0.02, layer_fraction: float = 0.25, max_rise: float = 0.06) -> Floor:
+    """The reconstructed ground near the sparse-point estimate, from the mesh's near-horizontal faces
+    within ±`search` (area-weighted heights). The sparse points' plane sits a little off the surface
+    the network learns, and the ground right around the object often comes out a little raised:
+    flat layers stacked on the densest one (each ≥ `layer_fraction` of it, up to `max_rise`) are
+    floor too."""
     if len(mesh.faces) == 0:
-        return estimate
+        return Floor(estimate, estimate)
     heights = mesh.triangles_center[:, 2]
     flat = (np.abs(mesh.face_normals[:, 2]) > 0.9) & (np.abs(heights - estimate) < search)
     areas = mesh.area_faces
     if areas[flat].sum() < min_area_fraction * areas.sum():
-        return estimate
+        return Floor(estimate, estimate)
     edges = np.arange(estimate - search, estimate + search + bin_size, bin_size)
     histogram, _ = np.histogram(heights[flat], edges, weights=areas[flat])
     smoothed = np.convolve(histogram, np.ones(3) / 3, mode="same")
     densest = int(np.argmax(smoothed))
-    return float((edges[densest] + edges[densest + 1]) / 2)
+    top = densest
+    while (top + 1 < len(smoothed) and smoothed[top + 1] >= layer_fraction * smoothed[densest]
+           and edges[top + 2] - edges[densest] <= max_rise):
+        top += 1
+    return Floor(float((edges[densest] + edges[densest + 1]) / 2), float(edges[top + 1]))
 
 
 def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_radius: float = 0.5,
@@ -45,8 +57,8 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_ra
                    min_fraction: float = 0.01) -> tuple[trimesh.Trimesh, IsolationStats]:
     """In unit-sphere coordinates (z up): the components near the centre, above the ground.
 
-    - faces with all vertices within `ground_band` of the ground plane (or below it) go, the plane's
-      height refined on the mesh's own floor (`refine_ground_height`);
+    - faces with all vertices within `ground_band` of the ground plane (or below it) go, the plane
+      found on the mesh's own floor (`find_floor`), and so do flat faces of its raised patches;
     - components reaching past `shell_radius` (the background shell) go;
     - of the rest, a component is kept when it comes within `centre_radius` of the centre and has at
       least `min_fraction` of the largest such component's faces (floaters are small or far).
@@ -54,9 +66,12 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_ra
     faces_before = len(mesh.faces)
     ground_removed = 0
     if ground_height is not None:
-        ground_height = refine_ground_height(mesh, ground_height)
-        low = mesh.vertices[:, 2] < ground_height + ground_band
+        floor = find_floor(mesh, ground_height)
+        low = mesh.vertices[:, 2] < floor.height + ground_band
         on_ground = low[mesh.faces].all(axis=1)
+        # Raised floor patches go too, but only their flat faces: the object's walls stay.
+        near_top = (mesh.vertices[:, 2] < floor.top + ground_band)[mesh.faces].all(axis=1)
+        on_ground |= near_top & (np.abs(mesh.face_normals[:, 2]) > 0.7)
         ground_removed = int(on_ground.sum())
         mesh = mesh.submesh([np.flatnonzero(~on_ground)], append=True) if (~on_ground).any() else trimesh.Trimesh()
     parts = mesh.split(only_watertight=False) if len(mesh.faces) else []

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from capture2mesh.mesh.cleanup import DETAIL_BUDGETS, isolate_object, refine_ground_height, repair_and_decimate
+from capture2mesh.mesh.cleanup import DETAIL_BUDGETS, isolate_object, find_floor, repair_and_decimate
 from capture2mesh.mesh.export import srgb_to_linear, to_export_frame, write
 from tests.helpers import glb_vertex_colours
 
@@ -64,12 +64,32 @@ def test_glb_is_y_up_on_the_ground_with_normals_and_linear_colours(tmp_path):
     assert b"NORMAL" in content and b"COLOR_0" in content and b'"baseColorFactor":[1.0,1.0,1.0,1.0]' in content
 
 
-def test_ground_height_is_refined_on_the_meshes_own_floor():
-    floor = trimesh.creation.box(extents=(1.4, 1.4, 0.01)).subdivide()
-    floor.apply_translation([0, 0, -0.36 - 0.005])
-    floor.update_faces(floor.face_normals[:, 2] > 0.9)  # a one-sided floor at z = −0.36, as reconstructed
+def _floor(height: float, size: float) -> trimesh.Trimesh:
+    floor = trimesh.creation.box(extents=(size, size, 0.01)).subdivide()
+    floor.apply_translation([0, 0, height - 0.005])
+    floor.update_faces(floor.face_normals[:, 2] > 0.9)  # one-sided, as a reconstruction's floor
+    return floor
+
+
+def test_the_floor_is_found_on_the_meshes_own_ground_with_its_raised_patch():
     body = trimesh.creation.icosphere(subdivisions=3, radius=0.3)
-    scene = trimesh.util.concatenate([floor, body])
-    assert abs(refine_ground_height(scene, estimate=-0.39) - (-0.36)) < 0.005
+    mound = [_floor(-0.36 + 0.004 * step, 0.9 - 0.05 * step) for step in range(1, 7)]  # rises to −0.336
+    scene = trimesh.util.concatenate([_floor(-0.36, 1.4), *mound, body])
+    floor = find_floor(scene, estimate=-0.39)
+    assert abs(floor.height - (-0.36)) < 0.005 and abs(floor.top - (-0.336)) < 0.006
+    # a flat plateau with a gap below it is not floor (the top of a box standing there, say)
+    plateau = find_floor(trimesh.util.concatenate([_floor(-0.36, 1.4), _floor(-0.32, 0.5)]), estimate=-0.39)
+    assert plateau.top < -0.35
     # without a floor of any size nearby, the sparse-point estimate stands
-    assert refine_ground_height(body, estimate=-0.39) == -0.39
+    assert find_floor(body, estimate=-0.39) == type(floor)(-0.39, -0.39)
+
+
+def test_isolation_removes_a_raised_floor_patch_but_keeps_the_objects_walls():
+    leg = trimesh.creation.cylinder(radius=0.05, height=0.6, sections=24)
+    leg.apply_translation([0, 0, -0.36 + 0.3])  # stands on the floor
+    mound = [_floor(-0.36 + 0.004 * step, 0.6 - 0.05 * step) for step in range(1, 6)]
+    scene = trimesh.util.concatenate([_floor(-0.36, 1.4), *mound, leg])
+    kept, _ = isolate_object(scene, ground_height=-0.39)
+    assert kept.bounds[0][2] < -0.33  # the leg's walls reach down near the floor
+    flat_low = (np.abs(kept.face_normals[:, 2]) > 0.9) & (kept.triangles_center[:, 2] < -0.3)
+    assert not flat_low.any()  # no floor left, raised or not
