@@ -17,6 +17,7 @@ from rich.console import Console
 
 from capture2mesh.engine.pipeline import load_preset
 from capture2mesh.engine.runner import RunOptions, RunRecord, run_pipeline
+from capture2mesh.errors import UserFacingError
 from capture2mesh.evaluation.evaluate import load_cameras
 from capture2mesh.evaluation.metrics import cull_by_visual_hull
 from capture2mesh.evaluation.synthetic import grade
@@ -32,13 +33,22 @@ PAPER = {
 }
 
 
-def _run(source: Path, work: Path, train: dict[str, str]) -> tuple[float, dict]:
+def _run(source: Path, work: Path, train: dict[str, str], until: str | None = None) -> tuple[float, dict]:
     overrides = {"train": dict(train)}
     configured = load_preset("preview").configure(overrides)
     record = RunRecord(source=str(source), preset="preview", overrides=overrides)
     started = time.perf_counter()
-    outcomes = run_pipeline(configured, work, record, RunOptions(show_progress=False), Console(quiet=True))
+    outcomes = run_pipeline(configured, work, record, RunOptions(until=until, show_progress=False),
+                            Console(quiet=True))
     return time.perf_counter() - started, {o.name: o for o in outcomes}
+
+
+def _guarded(label: str, measure) -> list[dict]:
+    """One scene's rows; a scene that fails is a row with its error, never the end of the suite."""
+    try:
+        return measure()
+    except UserFacingError as error:
+        return [{"benchmark": label, "seconds": None, "error": error.paragraph()}]
 
 
 def _training(outcomes: dict) -> dict:
@@ -89,7 +99,7 @@ def dtu_rows(scan: str, folder: Path, work: Path, train: dict[str, str]) -> list
     world_mats, scale_mat, masks = load_cameras(folder, None)
     projections = [world_mat @ scale_mat for world_mat in world_mats]  # unit sphere → pixels
     for label, variant in VARIANTS.items():
-        seconds, outcomes = _run(folder, work, {**train, **variant})
+        seconds, outcomes = _run(folder, work, {**train, **variant}, until="extract")  # the paper grades the raw mesh
         raw = trimesh.load(outcomes["extract"].folder / "raw.ply", process=False)
         culled = cull_by_visual_hull(raw, projections, masks, dilation_px=12)
         rows.append({"benchmark": f"{scan}: {label}", "seconds": round(seconds, 1), **_training(outcomes),
@@ -103,15 +113,15 @@ def run_suite(tmp: Path, quick: bool) -> list[dict]:
     train = {"steps": "150", "anneal_steps": "50", "geo_start": "60"} if quick else {}
     example = tmp / "quality-example"
     render_example(example, ExampleSpec(frames=30, width=240, height=180) if quick else ExampleSpec())
-    rows = synthetic_rows("example", example, tmp / "work-quality-example", train)
+    rows = _guarded("example", lambda: synthetic_rows("example", example, tmp / "work-quality-example", train))
     if quick:
         return rows
     for name, mesh in MESHES.items():
         if mesh.exists():
             capture = tmp / f"quality-{name}"
             render_example(capture, ExampleSpec(mesh=str(mesh)))
-            rows += synthetic_rows(name, capture, tmp / f"work-quality-{name}", train)
+            rows += _guarded(name, lambda: synthetic_rows(name, capture, tmp / f"work-quality-{name}", train))
     for scan in ("dtu_scan24", "dtu_scan37"):
         if (SHARED / scan).exists():
-            rows += dtu_rows(scan, SHARED / scan, tmp / f"work-quality-{scan}", train)
+            rows += _guarded(scan, lambda: dtu_rows(scan, SHARED / scan, tmp / f"work-quality-{scan}", train))
     return rows

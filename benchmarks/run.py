@@ -140,6 +140,9 @@ def _quality_table(rows: list[dict]) -> list[str]:
              "| scene: method | " + " | ".join(name for name, _ in QUALITY_COLUMNS) + " |",
              "|---|" + "---|" * len(QUALITY_COLUMNS)]
     for row in (r for r in rows if "extraction" not in r["benchmark"]):
+        if "error" in row:
+            lines.append(f"| {row['benchmark']}: failed | {row['error']} |" + " |" * (len(QUALITY_COLUMNS) - 1))
+            continue
         lines.append(f"| {row['benchmark']} | " + " | ".join(str(row.get(key, "")) for _, key in QUALITY_COLUMNS) + " |")
         if "dtu" in row["benchmark"] and "Hi-NeuS" in row["benchmark"]:
             for method, values in row["paper"].items():
