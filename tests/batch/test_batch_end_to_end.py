@@ -80,8 +80,11 @@ def test_ctrl_c_keeps_finished_captures_and_the_rerun_resumes(tiny_example, tmp_
     batch = subprocess.Popen(_batch(captures, out, "--jobs", "1"), stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 600
-    b_frames_done = out / "work" / "b" / "frames"
-    while not list(b_frames_done.glob("*/manifest.json")) and batch.poll() is None and time.monotonic() < deadline:
+    def b_frames_done() -> bool:  # a finished stage folder (not the .tmp-… one being written)
+        return any(json.loads(m.read_text()).get("state") == "SUCCESS"
+                   for m in (out / "work" / "b" / "frames").glob("[!.]*/manifest.json"))
+
+    while not b_frames_done() and batch.poll() is None and time.monotonic() < deadline:
         time.sleep(0.2)  # wait until a is finished and b is part-way through its pipeline
     batch.send_signal(signal.SIGINT)
     _, stderr = batch.communicate(timeout=120)
