@@ -21,7 +21,7 @@ from rich.table import Table
 from capture2mesh import __version__
 from capture2mesh.engine import params as params_mod
 from capture2mesh.engine.manifest import write_json_atomic
-from capture2mesh.engine.report import REPORT, write_report
+from capture2mesh.engine.report import REPORT, brief_figures, write_report
 from capture2mesh.engine.pipeline import load_preset, parse_overrides, presets
 from capture2mesh.engine.runner import (
     RunOptions, RunRecord, StageOutcome, run_pipeline, stage_status,
@@ -133,11 +133,6 @@ def _on_stage(session: Session, summary: Optional[Path], header: dict) -> Callab
                              "figures": outcome.manifest.get("figures", {})})
             write_json_atomic(summary, dict(header, stages=finished))
     return on_stage
-
-
-def brief_figures(figures: dict[str, Any], names: tuple[str, ...]) -> str:
-    chosen = names or tuple(k for k, v in figures.items() if isinstance(v, (int, float, str)))
-    return ", ".join(f"{k}={figures[k]}" for k in chosen if k in figures)
 
 
 def _targets(out: Optional[Path], formats: Optional[str]) -> list[Path]:

@@ -59,7 +59,8 @@ def table(rows: Iterable[Iterable[Any]], header: Iterable[str] | None = None) ->
     return f"<table>{head}{body}</table>"
 
 
-def _figures_text(figures: dict[str, Any], names: tuple[str, ...]) -> str:
+def brief_figures(figures: dict[str, Any], names: tuple[str, ...]) -> str:
+    """`name=value` for the stage's key figures (every scalar when it names none)."""
     chosen = names or tuple(k for k, v in figures.items() if isinstance(v, (int, float, str)))
     return ", ".join(f"{k}={figures[k]}" for k in chosen if k in figures)
 
@@ -72,7 +73,7 @@ def write_report(workdir: Path, configured: list[Configured], stages: list[dict[
     for row in stages:
         item = by_name[row["stage"]]
         duration = f"{row['duration_s']:.1f} s" if row.get("duration_s") is not None else ""
-        summary = row.get("error") or _figures_text(row.get("figures", {}), item.stage.key_figures)
+        summary = row.get("error") or brief_figures(row.get("figures", {}), item.stage.key_figures)
         rows.append((row["stage"], row["state"], duration, row.get("peak_rss_mb") or "", summary))
         if row["state"] != "SUCCESS" or not row.get("folder"):
             continue
