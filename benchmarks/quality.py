@@ -70,6 +70,7 @@ def synthetic_rows(scene: str, capture: Path, work: Path, train: dict[str, str])
                      "noise_pct_raw": raw["noise_percent"], "raw_faces": raw["faces"],
                      "export_noise_pct": cleaned["noise_percent"],
                      "export_completeness_1pct": cleaned["completeness_1pct"],
+                     "export_completeness_seen_1pct": cleaned["completeness_seen_1pct"],
                      "export_masked_cd_pct_diag": cleaned["masked_chamfer_pct_diagonal"],
                      "export_faces": cleaned["faces"]})
     if scene == "example":
@@ -102,9 +103,18 @@ def dtu_rows(scan: str, folder: Path, work: Path, train: dict[str, str]) -> list
         seconds, outcomes = _run(folder, work, {**train, **variant}, until="extract")  # the paper grades the raw mesh
         raw = trimesh.load(outcomes["extract"].folder / "raw.ply", process=False)
         culled = cull_by_visual_hull(raw, projections, masks, dilation_px=12)
-        rows.append({"benchmark": f"{scan}: {label}", "seconds": round(seconds, 1), **_training(outcomes),
-                     "noise_pct_raw": round(culled.noise_percent, 2), "raw_faces": culled.faces,
-                     "paper": {method: {"noise_pct": v[0], "psnr": v[1]} for method, v in PAPER[scan].items()}})
+        row = {"benchmark": f"{scan}: {label}", "seconds": round(seconds, 1), **_training(outcomes),
+               "noise_pct_raw": round(culled.noise_percent, 2), "raw_faces": culled.faces,
+               "paper": {method: {"noise_pct": v[0], "psnr": v[1]} for method, v in PAPER[scan].items()}}
+        try:  # the exported mesh: mask-free isolation on a capture without sparse points
+            _, cleaned = _run(folder, work, {**train, **variant}, until="cleanup")
+            mesh = trimesh.load(cleaned["cleanup"].folder / "mesh.ply", process=False)
+            exported = cull_by_visual_hull(mesh, projections, masks, dilation_px=12)
+            row.update(export_noise_pct=round(exported.noise_percent, 2), export_faces=exported.faces,
+                       ground=cleaned["cleanup"].manifest["figures"].get("ground"))
+        except UserFacingError as error:
+            row.update(export_noise_pct="cleanup failed", export_error=error.paragraph())
+        rows.append(row)
     return rows
 
 

@@ -130,6 +130,7 @@ def main() -> None:
 QUALITY_COLUMNS = (("unmasked CD % diag", "unmasked_cd_pct_diag"), ("masked CD % diag", "masked_cd_pct_diag"),
                    ("PSNR dB", "psnr_holdout_db"), ("Noise% (raw)", "noise_pct_raw"),
                    ("export Noise%", "export_noise_pct"), ("export completeness @1 %", "export_completeness_1pct"),
+                   ("… of the seen GT", "export_completeness_seen_1pct"),
                    ("train s", "train_s"), ("samples/s", "samples_per_s"), ("peak MB", "train_peak_mb"))
 
 

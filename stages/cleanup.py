@@ -22,7 +22,7 @@ class CleanupParams:
 
 class CleanupStage(Stage):
     name = "cleanup"
-    version = "5"
+    version = "6"
     summary = "Remove ground, floaters and background shell; repair; decimate to the detail budget."
     Params = CleanupParams
     inputs = ("extract", "normalize", "frames")
@@ -32,12 +32,10 @@ class CleanupStage(Stage):
     def run(self, ctx: StageContext, params: CleanupParams) -> dict[str, Any]:
         import trimesh
 
-        from capture2mesh.mesh.cleanup import DETAIL_BUDGETS, isolate_object, repair_and_decimate
+        from capture2mesh.mesh.cleanup import DETAIL_BUDGETS, repair_and_decimate
 
         raw = trimesh.load(ctx.input("extract", "raw.ply"), process=False)
-        normalization = json.loads(ctx.input("normalize", "normalization.json").read_text())
-        isolated, stats = isolate_object(raw, normalization.get("ground_height_unit"),
-                                         centre_radius=params.centre_radius, ground_band=params.ground_band)
+        isolated, stats, ground = self._isolate(ctx, raw, params)
         if len(isolated.faces) == 0:
             raise StageFailed("Nothing of the mesh is near the centre of the capture: no object to keep.",
                               "Check the normalization plot (cameras.png), or raise cleanup.centre_radius.")
@@ -47,9 +45,35 @@ class CleanupStage(Stage):
             ctx.warn(f"decimation stopped at {len(mesh.faces)} faces, above the {params.detail} budget of {budget}")
         mesh.export(ctx.output("mesh.ply"))
         noise = self._noise(ctx, raw, mesh)
-        return {**noise, "faces": int(len(mesh.faces)), "budget": budget, "raw_faces": int(len(raw.faces)),
+        return {**noise, **ground, "faces": int(len(mesh.faces)), "budget": budget, "raw_faces": int(len(raw.faces)),
                 "components": stats.components, "components_kept": stats.kept_components,
                 "ground_faces_removed": stats.ground_faces_removed, "faces_removed": stats.faces_removed}
+
+    @staticmethod
+    def _isolate(ctx: StageContext, raw, params: CleanupParams):
+        """The ground from the sparse points (normalize) or, for captures with given poses and no
+        sparse points, the largest plane of the mesh below the centre with the cameras above it."""
+        import numpy as np
+
+        from capture2mesh.mesh.cleanup import find_ground_plane, isolate_object, isolate_on_plane
+
+        options = {"centre_radius": params.centre_radius, "ground_band": params.ground_band}
+        normalization = json.loads(ctx.input("normalize", "normalization.json").read_text())
+        if normalization.get("ground_height_unit") is not None:
+            return (*isolate_object(raw, normalization["ground_height_unit"], **options), {"ground": "sparse points"})
+        transforms = json.loads(ctx.input("normalize", "transforms.json").read_text())
+        cameras = np.array([np.asarray(frame["transform_matrix"])[:3, 3] for frame in transforms["frames"]])
+        plane = find_ground_plane(raw, cameras)
+        if plane is None:
+            ctx.warn("no ground found (no sparse points, no large plane below the object): only floaters "
+                     "and the background shell are removed")
+            return (*isolate_object(raw, None, **options), {"ground": "none"})
+        tilt = float(np.degrees(np.arccos(np.clip(plane.normal[2], -1, 1))))
+        ctx.log.info("ground plane from the mesh: normal %s, height %.3f, %.1f %% of the area",
+                     np.round(plane.normal, 3).tolist(), plane.height, 100 * plane.area_fraction)
+        return (*isolate_on_plane(raw, plane, **options),
+                {"ground": "mesh plane", "ground_area_percent": round(100 * plane.area_fraction, 1),
+                 "ground_tilt_deg": round(tilt, 1)})
 
     @staticmethod
     def _noise(ctx: StageContext, raw, mesh) -> dict[str, Any]:

@@ -112,3 +112,29 @@ def cull_by_visual_hull(mesh: trimesh.Trimesh, projections: list[np.ndarray], ma
     culled = int((~keep_faces).sum())
     return CullResult(kept, 100.0 * culled / max(len(mesh.faces), 1),
                       100.0 * float(areas[~keep_faces].sum()) / total_area, int(len(mesh.faces)), culled)
+
+
+def seen_points(points: np.ndarray, occluder: trimesh.Trimesh, projections: list[np.ndarray],
+                image_size: tuple[int, int], offset: float) -> np.ndarray:
+    """Which points some camera sees: inside its image, in front of it, and with nothing of
+    `occluder` between (a ray from the point, started `offset` towards the camera, hits nothing).
+    The DTU ground truth holds only what the scanner saw; this is its equivalent for a mesh."""
+    intersector = trimesh.ray.ray_pyembree.RayMeshIntersector(occluder)
+    homogeneous = np.column_stack([points, np.ones(len(points))])
+    width, height = image_size
+    seen = np.zeros(len(points), bool)
+    for P in projections:
+        P = np.asarray(P)[:3]
+        uvw = homogeneous @ P.T
+        in_front = uvw[:, 2] > 1e-9
+        uv = uvw[:, :2] / np.where(in_front, uvw[:, 2], 1.0)[:, None]
+        candidates = np.flatnonzero(~seen & in_front & (uv[:, 0] >= 0) & (uv[:, 0] < width)
+                                    & (uv[:, 1] >= 0) & (uv[:, 1] < height))
+        if len(candidates) == 0:
+            continue
+        centre = -np.linalg.solve(P[:, :3], P[:, 3])  # the camera centre: P [c; 1] = 0
+        directions = centre - points[candidates]
+        directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+        blocked = intersector.intersects_any(points[candidates] + offset * directions, directions)
+        seen[candidates[~blocked]] = True
+    return seen

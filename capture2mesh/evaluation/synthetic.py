@@ -7,7 +7,9 @@ the truth's) moves it into the truth's world. Then, without any mask having been
   dropped, as DTU drops those beyond 20 mm), as a percentage of the object's bounding-box diagonal;
 - Noise%: faces outside the object's visual hull (all views, dilated masks), by count and area;
 - masked Chamfer: the same inside the visual hull (the ground is not counted against the object);
-- completeness: the share of GT surface points within 1 % of the diagonal of the mesh.
+- completeness: the share of GT surface points within 1 % of the diagonal of the mesh; and the
+  same over the GT points some camera sees (`completeness_seen_1pct`: the underside an object
+  stands on is in no image, as the DTU scans hold only what the scanner saw).
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ import numpy as np
 import trimesh
 
 from capture2mesh.capture.alignment import pose_errors
-from capture2mesh.evaluation.metrics import chamfer, cull_by_visual_hull, projections_of, sample_surface
+from capture2mesh.evaluation.metrics import (chamfer, cull_by_visual_hull, projections_of, sample_surface,
+                                             seen_points)
 
 
 def _cameras_and_masks(capture: Path) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -41,6 +44,15 @@ def unit_to_truth(capture: Path, normalized_transforms: Path) -> np.ndarray:
     return matrix
 
 
+def _seen_truth(capture: Path, truth: trimesh.Trimesh, points: np.ndarray, projections: list[np.ndarray],
+                offset: float) -> np.ndarray:
+    """GT points some camera of the capture sees past the object and its ground."""
+    transforms = json.loads((capture / "transforms.json").read_text())
+    ground = capture / "ground.ply"
+    scene = trimesh.util.concatenate([truth, trimesh.load(ground, process=False)]) if ground.exists() else truth
+    return seen_points(points, scene, projections, (int(transforms["w"]), int(transforms["h"])), offset)
+
+
 def grade(mesh_unit: trimesh.Trimesh, capture: Path, normalized_transforms: Path,
           dilation_px: int = 4, samples_per_diagonal: int = 500) -> dict[str, float]:
     truth = trimesh.load(capture / "object.ply", process=False)
@@ -57,12 +69,16 @@ def grade(mesh_unit: trimesh.Trimesh, capture: Path, normalized_transforms: Path
               "unmasked_chamfer_pct_diagonal": round(100 * unmasked.overall / diagonal, 3)}
     if len(culled.kept.faces) == 0:
         return result | {"masked_chamfer_pct_diagonal": float("nan"), "completeness_1pct": 0.0}
-    scores = chamfer(sample_surface(culled.kept, spacing), truth_points, max_dist=0.2 * diagonal,
-                     tau=0.01 * diagonal)
+    predicted = sample_surface(culled.kept, spacing)
+    scores = chamfer(predicted, truth_points, max_dist=0.2 * diagonal, tau=0.01 * diagonal)
+    seen = _seen_truth(capture, truth, truth_points, projections, offset=2 * spacing)
+    seen_scores = chamfer(predicted, truth_points[seen], max_dist=0.2 * diagonal, tau=0.01 * diagonal)
     return result | {
         "masked_chamfer_pct_diagonal": round(100 * scores.overall / diagonal, 3),
         "accuracy_pct_diagonal": round(100 * scores.accuracy / diagonal, 3),
         "completeness_pct_diagonal": round(100 * scores.completeness / diagonal, 3),
         "completeness_1pct": round(scores.recall, 4),
+        "completeness_seen_1pct": round(seen_scores.recall, 4),
+        "truth_seen_fraction": round(float(seen.mean()), 4),
         "precision_1pct": round(scores.precision, 4),
     }

@@ -52,6 +52,74 @@ def find_floor(mesh: trimesh.Trimesh, estimate: float, search: float = 0.1, bin_
     return Floor(float((edges[densest] + edges[densest + 1]) / 2), float(edges[top + 1]))
 
 
+@dataclass
+class GroundPlane:
+    normal: np.ndarray  # unit vector pointing to the cameras' side
+    height: float  # normal · x on the plane
+    area_fraction: float  # share of the mesh's area lying on it
+
+
+def find_ground_plane(mesh: trimesh.Trimesh, camera_centres: np.ndarray, hypotheses: int = 256,
+                      band: float = 0.01, min_area_fraction: float = 0.08, min_depth: float = 0.05,
+                      sample_faces: int = 60_000, seed: int = 0) -> GroundPlane | None:
+    """The supporting surface of a capture that came without sparse points (given poses, e.g. DTU):
+    the plane holding the most mesh area (faces within `band` of it, facing along it) that has the
+    cameras and the centre of interest on one side, at least `min_depth` below the centre.
+    Hypotheses are single faces drawn by area (a face of the table is the table's plane)."""
+    if len(mesh.faces) == 0:
+        return None
+    rng = np.random.default_rng(seed)
+    areas = mesh.area_faces
+    total = areas.sum()
+    if total <= 0:
+        return None
+    probability = areas / total
+    scored = rng.choice(len(areas), size=sample_faces, replace=False) if len(areas) > sample_faces \
+        else np.arange(len(areas))
+    centres, normals, weights = mesh.triangles_center[scored], mesh.face_normals[scored], areas[scored]
+    weights = weights / weights.sum()
+    best: GroundPlane | None = None
+    for face in rng.choice(len(areas), size=hypotheses, p=probability):
+        normal = mesh.face_normals[face]
+        height = float(normal @ mesh.triangles_center[face])
+        side = camera_centres @ normal - height
+        if (side < 0).mean() > 0.5:  # orient it towards the cameras
+            normal, height, side = -normal, -height, -side
+        if (side <= 0).any() or -height < min_depth:  # a camera below it, or the centre not above it
+            continue
+        on_plane = (np.abs(centres @ normal - height) < band) & (np.abs(normals @ normal) > 0.9)
+        fraction = float(weights[on_plane].sum())
+        if best is None or fraction > best.area_fraction:
+            best = GroundPlane(normal, height, fraction)
+    if best is None or best.area_fraction < min_area_fraction:
+        return None
+    return _refined(best, centres, normals, weights, band)
+
+
+def _refined(plane: GroundPlane, centres: np.ndarray, normals: np.ndarray, weights: np.ndarray,
+             band: float) -> GroundPlane:
+    """Least-squares plane through the inliers (area-weighted), kept on the cameras' side."""
+    on_plane = (np.abs(centres @ plane.normal - plane.height) < band) & (np.abs(normals @ plane.normal) > 0.9)
+    w = weights[on_plane] / weights[on_plane].sum()
+    mean = w @ centres[on_plane]
+    spread = (centres[on_plane] - mean) * np.sqrt(w)[:, None]
+    normal = np.linalg.svd(spread, full_matrices=False)[2][-1]
+    normal = normal if normal @ plane.normal > 0 else -normal
+    return GroundPlane(normal, float(normal @ mean), plane.area_fraction)
+
+
+def rotation_to_up(normal: np.ndarray) -> np.ndarray:
+    """A rotation taking `normal` to +z (Rodrigues; the identity when they already agree)."""
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(normal, z)
+    sine, cosine = np.linalg.norm(axis), float(normal @ z)
+    if sine < 1e-9:
+        return np.eye(3) if cosine > 0 else np.diag([1.0, -1.0, -1.0])
+    k = axis / sine
+    skew = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + sine * skew + (1 - cosine) * skew @ skew
+
+
 def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_radius: float = 0.5,
                    shell_radius: float = 0.97, ground_band: float = 0.02,
                    min_fraction: float = 0.01) -> tuple[trimesh.Trimesh, IsolationStats]:
@@ -87,6 +155,20 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_ra
     kept = [part for part in candidates if len(part.faces) >= min_fraction * largest]
     result = trimesh.util.concatenate(kept)
     return result, IsolationStats(len(parts), len(kept), ground_removed, faces_before - len(result.faces))
+
+
+def isolate_on_plane(mesh: trimesh.Trimesh, plane: GroundPlane,
+                     **options) -> tuple[trimesh.Trimesh, IsolationStats]:
+    """isolate_object for a ground that is not horizontal in unit coordinates: rotate its normal to
+    +z about the centre, isolate, rotate back."""
+    rotation = np.eye(4)
+    rotation[:3, :3] = rotation_to_up(plane.normal)
+    upright = mesh.copy()
+    upright.apply_transform(rotation)
+    kept, stats = isolate_object(upright, plane.height, **options)
+    if len(kept.faces):
+        kept.apply_transform(rotation.T)
+    return kept, stats
 
 
 def transfer_colours(target: trimesh.Trimesh, source: trimesh.Trimesh) -> None:

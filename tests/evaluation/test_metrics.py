@@ -84,3 +84,34 @@ def test_eval_command_reports_both_cd_and_noise(tmp_path):
     assert abs(report["unmasked"]["overall"] - 0.02) < 0.003 and report["unmasked"]["fscore"] > 0.99
     missing = runner.invoke(app, ["eval", str(tmp_path / "nope.ply"), "--gt", str(truth)])
     assert missing.exit_code == 2 and "does not exist" in missing.output
+
+
+
+def _looking_at_origin(centre: np.ndarray, focal: float = 100.0, size: int = 200) -> np.ndarray:
+    """3×4 world → pixel matrix of a pinhole camera at `centre` looking at the origin, z up."""
+    forward = -centre / np.linalg.norm(centre)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    rotation = np.stack([right, down, forward])  # world → camera rows
+    K = np.array([[focal, 0, size / 2], [0, focal, size / 2], [0, 0, 1]])
+    return K @ np.column_stack([rotation, -rotation @ centre])
+
+
+def test_the_underside_of_a_box_on_the_ground_is_seen_by_no_camera():
+    from capture2mesh.evaluation.metrics import seen_points
+
+    box = trimesh.creation.box(extents=(0.4, 0.4, 0.4))
+    box.apply_translation([0, 0, 0.2])  # stands on z = 0
+    ground = trimesh.creation.box(extents=(3, 3, 0.01))
+    ground.apply_translation([0, 0, -0.005])
+    azimuth = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    cameras = [_looking_at_origin(np.array([3 * np.cos(a), 3 * np.sin(a), 1.5])) for a in azimuth]
+    top = np.column_stack([np.random.default_rng(0).uniform(-0.18, 0.18, (50, 2)), np.full(50, 0.4)])
+    bottom = top * [1, 1, 0]
+    side = np.column_stack([np.full(50, 0.2), top[:, 1], np.linspace(0.05, 0.35, 50)])
+    seen = seen_points(np.concatenate([top, bottom, side]), trimesh.util.concatenate([box, ground]),
+                       cameras, (200, 200), offset=1e-3)
+    assert seen[:50].all() and not seen[50:100].any() and seen[100:].all()
+    behind = [_looking_at_origin(np.array([-3.0, 0.0, 1.5]))]  # sees the −x side only
+    assert not seen_points(side, box, behind, (200, 200), offset=1e-3).any()

@@ -11,6 +11,8 @@ def test_the_ground_truth_grades_perfectly_and_a_floater_only_raises_noise(tiny_
     perfect = grade(truth, tiny_example, transforms)
     assert perfect["noise_percent"] < 0.5 and perfect["completeness_1pct"] > 0.99
     assert perfect["masked_chamfer_pct_diagonal"] < 0.15 and perfect["unmasked_chamfer_pct_diagonal"] < 0.15
+    # the object stands on the ground: its underside is in no image, and is left out of the seen GT
+    assert 0.5 < perfect["truth_seen_fraction"] < 0.99 and perfect["completeness_seen_1pct"] > 0.99
 
     floater = trimesh.creation.icosphere(subdivisions=3, radius=0.05 * perfect["diagonal"])
     beside = truth.bounds.mean(axis=0)

@@ -93,3 +93,45 @@ def test_isolation_removes_a_raised_floor_patch_but_keeps_the_objects_walls():
     assert kept.bounds[0][2] < -0.33  # the leg's walls reach down near the floor
     flat_low = (np.abs(kept.face_normals[:, 2]) > 0.9) & (kept.triangles_center[:, 2] < -0.3)
     assert not flat_low.any()  # no floor left, raised or not
+
+
+def _tilted_scene(tilt_deg: float):
+    """An object on a table whose normal is tilted `tilt_deg` from +z, cameras on an arc above it."""
+    from capture2mesh.mesh.cleanup import rotation_to_up
+
+    body = trimesh.creation.icosphere(subdivisions=4, radius=0.3)
+    table = _floor(-0.35, 1.4).subdivide()
+    scene = trimesh.util.concatenate([table, body])
+    angle = np.radians(tilt_deg)
+    normal = np.array([np.sin(angle), 0.0, np.cos(angle)])
+    tilt = np.eye(4)
+    tilt[:3, :3] = rotation_to_up(normal).T  # +z → normal
+    scene.apply_transform(tilt)
+    azimuth = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+    cameras = np.stack([2.5 * np.cos(azimuth), 2.5 * np.sin(azimuth), np.full(12, 1.2)], -1) @ tilt[:3, :3].T
+    return scene, body, normal, cameras
+
+
+def test_a_capture_without_sparse_points_finds_its_tilted_table_on_the_mesh():
+    from capture2mesh.mesh.cleanup import find_ground_plane, isolate_on_plane
+
+    scene, body, normal, cameras = _tilted_scene(35.0)
+    plane = find_ground_plane(scene, cameras)
+    assert plane is not None
+    assert np.degrees(np.arccos(plane.normal @ normal)) < 1.0 and abs(plane.height - (-0.35)) < 0.005
+    kept, stats = isolate_on_plane(scene, plane)
+    assert len(kept.faces) == len(body.faces)  # the table is gone, the whole object is kept
+    assert stats.ground_faces_removed >= len(scene.faces) - len(body.faces)
+
+
+def test_no_ground_plane_is_made_up_where_there_is_none():
+    from capture2mesh.mesh.cleanup import find_ground_plane
+
+    body = trimesh.creation.icosphere(subdivisions=4, radius=0.3)
+    azimuth = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+    cameras = np.stack([2.5 * np.cos(azimuth), 2.5 * np.sin(azimuth), np.full(12, 1.2)], -1)
+    assert find_ground_plane(body, cameras) is None  # a sphere has no plane of any size
+    _, _, _, around = _tilted_scene(0.0)
+    below_too = np.concatenate([around, around * [1, 1, -1]])  # cameras on both sides of the table
+    scene, *_ = _tilted_scene(0.0)
+    assert find_ground_plane(scene, below_too) is None
