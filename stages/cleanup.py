@@ -39,6 +39,9 @@ class CleanupStage(Stage):
         if len(isolated.faces) == 0:
             raise StageFailed("Nothing of the mesh is near the centre of the capture: no object to keep.",
                               "Check the normalization plot (cameras.png), or raise cleanup.centre_radius.")
+        if stats.cut_at_shell:
+            ctx.warn("the object is joined to the background shell; it was cut at the shell, so it may keep "
+                     "some background (a ground found from sparse points avoids this)")
         budget = DETAIL_BUDGETS[params.detail]
         mesh = repair_and_decimate(isolated, budget, params.smooth_steps)
         if len(mesh.faces) > 1.05 * budget:
@@ -47,7 +50,8 @@ class CleanupStage(Stage):
         noise = self._noise(ctx, raw, mesh)
         return {**noise, **ground, "faces": int(len(mesh.faces)), "budget": budget, "raw_faces": int(len(raw.faces)),
                 "components": stats.components, "components_kept": stats.kept_components,
-                "ground_faces_removed": stats.ground_faces_removed, "faces_removed": stats.faces_removed}
+                "ground_faces_removed": stats.ground_faces_removed, "faces_removed": stats.faces_removed,
+                "cut_at_shell": stats.cut_at_shell}
 
     @staticmethod
     def _isolate(ctx: StageContext, raw, params: CleanupParams):

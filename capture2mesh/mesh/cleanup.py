@@ -19,6 +19,7 @@ class IsolationStats:
     kept_components: int
     ground_faces_removed: int
     faces_removed: int
+    cut_at_shell: bool = False  # the object was joined to the background shell and cut from it
 
 
 @dataclass
@@ -127,7 +128,8 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_ra
 
     - faces with all vertices within `ground_band` of the ground plane (or below it) go, the plane
       found on the mesh's own floor (`find_floor`), and so do flat faces of its raised patches;
-    - components reaching past `shell_radius` (the background shell) go;
+    - components reaching past `shell_radius` (the background shell) go; if that leaves nothing
+      (the object is joined to the shell), the mesh is cut at `shell_radius` instead;
     - of the rest, a component is kept when it comes within `centre_radius` of the centre and has at
       least `min_fraction` of the largest such component's faces (floaters are small or far).
     """
@@ -143,18 +145,30 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_ra
         ground_removed = int(on_ground.sum())
         mesh = mesh.submesh([np.flatnonzero(~on_ground)], append=True) if (~on_ground).any() else trimesh.Trimesh()
     parts = mesh.split(only_watertight=False) if len(mesh.faces) else []
-    candidates = []
-    for part in parts:
-        radius = np.linalg.norm(part.vertices, axis=1)
-        if radius.max() > shell_radius or radius.min() > centre_radius:
-            continue
-        candidates.append(part)
+    candidates = _near_centre(parts, centre_radius, shell_radius)
+    cut_at_shell = False
+    if not candidates and len(mesh.faces):
+        # The object is joined to the shell (no ground cut them apart): cut at the shell instead.
+        inside = (np.linalg.norm(mesh.vertices, axis=1) < shell_radius)[mesh.faces].all(axis=1)
+        if inside.any():
+            parts = mesh.submesh([np.flatnonzero(inside)], append=True).split(only_watertight=False)
+            candidates, cut_at_shell = _near_centre(parts, centre_radius, shell_radius), True
     if not candidates:
         return trimesh.Trimesh(), IsolationStats(len(parts), 0, ground_removed, faces_before)
     largest = max(len(part.faces) for part in candidates)
     kept = [part for part in candidates if len(part.faces) >= min_fraction * largest]
     result = trimesh.util.concatenate(kept)
-    return result, IsolationStats(len(parts), len(kept), ground_removed, faces_before - len(result.faces))
+    return result, IsolationStats(len(parts), len(kept), ground_removed, faces_before - len(result.faces), cut_at_shell)
+
+
+def _near_centre(parts: list[trimesh.Trimesh], centre_radius: float, shell_radius: float) -> list[trimesh.Trimesh]:
+    """The components that come within `centre_radius` of the centre and stay inside the shell."""
+    candidates = []
+    for part in parts:
+        radius = np.linalg.norm(part.vertices, axis=1)
+        if radius.max() <= shell_radius and radius.min() <= centre_radius:
+            candidates.append(part)
+    return candidates
 
 
 def isolate_on_plane(mesh: trimesh.Trimesh, plane: GroundPlane,

@@ -135,3 +135,16 @@ def test_no_ground_plane_is_made_up_where_there_is_none():
     below_too = np.concatenate([around, around * [1, 1, -1]])  # cameras on both sides of the table
     scene, *_ = _tilted_scene(0.0)
     assert find_ground_plane(scene, below_too) is None
+
+
+
+def test_an_object_joined_to_the_background_shell_is_cut_from_it():
+    body = trimesh.creation.icosphere(subdivisions=4, radius=0.3)
+    spike = int(np.argmax(body.vertices[:, 2]))
+    body.vertices[spike] = [0, 0, 1.2]  # one component reaching out past the shell
+    spiked_faces = int((body.faces == spike).any(axis=1).sum())
+    kept, stats = isolate_object(body, ground_height=None)
+    assert stats.cut_at_shell and len(kept.faces) == len(body.faces) - spiked_faces
+    # an object clear of the shell is kept whole, with nothing cut
+    whole, clear = isolate_object(trimesh.creation.icosphere(subdivisions=4, radius=0.3), ground_height=None)
+    assert not clear.cut_at_shell and len(whole.faces) == 5120
