@@ -121,13 +121,36 @@ def rotation_to_up(normal: np.ndarray) -> np.ndarray:
     return np.eye(3) + sine * skew + (1 - cosine) * skew @ skew
 
 
+def ground_remnants(mesh: trimesh.Trimesh, floor_top: float, lift: float = 0.08, margin: float = 0.04) -> np.ndarray:
+    """Faces of a bumpy reconstructed ground that the flat-band cut misses: low faces (below
+    `floor_top` + `lift`, or a quarter of the object's height if that is less) lying outside the
+    object's footprint, i.e. farther than `margin` (horizontally) from every part of the mesh that
+    stands higher. Without them the ground's bumps tie the object to the background shell."""
+    heights = mesh.vertices[:, 2] - floor_top
+    if len(mesh.faces) == 0 or heights.max() <= 0:
+        return np.zeros(len(mesh.faces), bool)
+    lift = min(lift, 0.25 * float(heights.max()))
+    tall = heights > lift
+    if not tall.any():
+        return np.zeros(len(mesh.faces), bool)
+    low_faces = (~tall)[mesh.faces].all(axis=1)
+    distance, _ = cKDTree(mesh.vertices[tall, :2]).query(mesh.triangles_center[low_faces, :2], workers=-1)
+    remnant = np.zeros(len(mesh.faces), bool)
+    remnant[np.flatnonzero(low_faces)[distance > margin]] = True
+    # Under an overhang (inside the footprint) only the ground's own faces go: low, flat and facing
+    # up (the object's underside faces down).
+    flat_and_low = (mesh.face_normals[:, 2] > 0.6) & (heights[mesh.faces].max(axis=1) < 0.5 * lift)
+    return remnant | (low_faces & flat_and_low)
+
+
 def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_radius: float = 0.5,
                    shell_radius: float = 0.97, ground_band: float = 0.02,
                    min_fraction: float = 0.01) -> tuple[trimesh.Trimesh, IsolationStats]:
     """In unit-sphere coordinates (z up): the components near the centre, above the ground.
 
     - faces with all vertices within `ground_band` of the ground plane (or below it) go, the plane
-      found on the mesh's own floor (`find_floor`), and so do flat faces of its raised patches;
+      found on the mesh's own floor (`find_floor`), and so do flat faces of its raised patches and
+      the low bumps of the ground outside the object's footprint (`ground_remnants`);
     - components reaching past `shell_radius` (the background shell) go; if that leaves nothing
       (the object is joined to the shell), the mesh is cut at `shell_radius` instead;
     - of the rest, a component is kept when it comes within `centre_radius` of the centre and has at
@@ -142,6 +165,7 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_ra
         # Raised floor patches go too, but only their flat faces: the object's walls stay.
         near_top = (mesh.vertices[:, 2] < floor.top + ground_band)[mesh.faces].all(axis=1)
         on_ground |= near_top & (np.abs(mesh.face_normals[:, 2]) > 0.7)
+        on_ground |= ground_remnants(mesh, floor.top)
         ground_removed = int(on_ground.sum())
         mesh = mesh.submesh([np.flatnonzero(~on_ground)], append=True) if (~on_ground).any() else trimesh.Trimesh()
     parts = mesh.split(only_watertight=False) if len(mesh.faces) else []

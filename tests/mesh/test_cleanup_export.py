@@ -148,3 +148,17 @@ def test_an_object_joined_to_the_background_shell_is_cut_from_it():
     # an object clear of the shell is kept whole, with nothing cut
     whole, clear = isolate_object(trimesh.creation.icosphere(subdivisions=4, radius=0.3), ground_height=None)
     assert not clear.cut_at_shell and len(whole.faces) == 5120
+
+
+def test_a_bumpy_ground_is_cut_away_from_the_object_even_under_its_overhang():
+    from capture2mesh.mesh.cleanup import ground_remnants
+
+    ground = _floor(-0.36, 1.8).subdivide().subdivide()
+    bumps = 0.03 * np.sin(9 * ground.vertices[:, 0]) * np.cos(7 * ground.vertices[:, 1])
+    ground.vertices[:, 2] += np.clip(bumps, 0, None)  # bumps up to 0.03 above the floor
+    body = trimesh.creation.icosphere(subdivisions=4, radius=0.3)
+    body.apply_translation([0, 0, -0.36 + 0.32])  # a round body: its sides overhang the ground
+    scene = trimesh.util.concatenate([ground, body])
+    remnant = ground_remnants(scene, floor_top=-0.36)
+    assert remnant[:len(ground.faces)].mean() > 0.97  # nearly all of the ground, under the body too
+    assert remnant[len(ground.faces):].mean() < 0.01  # nearly none of the body
