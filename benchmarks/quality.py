@@ -9,14 +9,16 @@ scenes, also on the cleaned, exported mesh (mask-free object isolation).
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import trimesh
-from rich.console import Console
 
-from capture2mesh.engine.pipeline import load_preset
-from capture2mesh.engine.runner import RunOptions, RunRecord, run_pipeline
+from capture2mesh.engine.runner import stage_folder
 from capture2mesh.errors import UserFacingError
 from capture2mesh.evaluation.evaluate import load_cameras
 from capture2mesh.evaluation.metrics import cull_by_visual_hull
@@ -33,14 +35,33 @@ PAPER = {
 }
 
 
+@dataclass
+class Outcome:
+    """A finished stage of a benchmark run: its folder and manifest."""
+
+    folder: Path
+    manifest: dict
+
+
 def _run(source: Path, work: Path, train: dict[str, str], until: str | None = None) -> tuple[float, dict]:
-    overrides = {"train": dict(train)}
-    configured = load_preset("preview").configure(overrides)
-    record = RunRecord(source=str(source), preset="preview", overrides=overrides)
+    """The preview pipeline in its own process (`capture2mesh run --summary`), so that each stage's
+    peak memory is its own and not what earlier scenes left in this process."""
+    summary = work.parent / f"{work.name}-summary.json"
+    command = [sys.executable, "-m", "capture2mesh", "--quiet", "run", str(source), "--work", str(work),
+               "--preset", "preview", *(f"--set=train.{k}={v}" for k, v in train.items()),
+               *(["--until", until] if until else []), "--summary", str(summary)]
     started = time.perf_counter()
-    outcomes = run_pipeline(configured, work, record, RunOptions(until=until, show_progress=False),
-                            Console(quiet=True))
-    return time.perf_counter() - started, {o.name: o for o in outcomes}
+    finished = subprocess.run(command, capture_output=True, text=True)
+    seconds = time.perf_counter() - started
+    stages = json.loads(summary.read_text())["stages"] if summary.exists() else []
+    if finished.returncode != 0:
+        tail = (finished.stdout + finished.stderr).strip().splitlines()[-3:]
+        raise UserFacingError(f"`capture2mesh run` exited with {finished.returncode}: {' '.join(tail)}")
+    outcomes = {}
+    for stage in stages:
+        folder = stage_folder(work, stage["stage"], stage["key"])
+        outcomes[stage["stage"]] = Outcome(folder, json.loads((folder / "manifest.json").read_text()))
+    return seconds, outcomes
 
 
 def _guarded(label: str, measure) -> list[dict]:

@@ -37,7 +37,10 @@ class TrainParams:
     buffer_resolution: int = setting(64, "Hi-NeuS grid-buffer resolution (32, 64 or 128).")
     refresh_every: int = setting(10, "Steps accumulated before the buffer is refreshed.")
     geo_start: int = setting(400, "Step at which L_geo switches on.")
-    w_geo: float = setting(0.01, "L_geo weight (0.01; 0.1 gives more compact meshes).")
+    w_geo: float = setting(0.1, "L_geo weight: the paper's 0.01 or 0.1 (more compact). At our short budgets 0.1: on the "
+                                "example it cut raw Noise% by a third at 1600 steps; 1.0 cost 1.5 dB of PSNR.")
+    geo_queries: Literal["samples", "weights"] = setting(
+        "samples", "Ray samples pulled to the surface for L_geo: any (removes surfaces no view sees) or by rendering weight.")
     image_max_side: int = setting(320, "Training images are resized to this longest side.")
     seed: int = setting(0, "Random seed.")
     device: Literal["auto", "cpu", "cuda"] = runtime("auto", "auto: CUDA when available, else the CPU.")
@@ -56,13 +59,13 @@ def train_config(params: TrainParams) -> TrainConfig:
                             background_samples=params.background_samples, anneal_steps=params.anneal_steps),
         hi_neus=HiNeusConfig(enabled=params.hi_neus, resolution=params.buffer_resolution,
                              refresh_every=params.refresh_every, start_step=params.geo_start,
-                             w_geo=params.w_geo),
+                             w_geo=params.w_geo, queries=params.geo_queries),
     )
 
 
 class TrainStage(Stage):
     name = "train"
-    version = "3"
+    version = "4"
     summary = "Train the SDF and colour fields with Hi-NeuS (no masks)."
     Params = TrainParams
     inputs = ("normalize",)

@@ -76,9 +76,15 @@ class HiNeusConfig:
     """δ of the contrast w' = max(w + δ(w − mean w), 0) (suppl.)."""
     points: int = 1024
     """|x_q| = |x_t| per step."""
+    queries: Literal["samples", "weights"] = "samples"
+    """Which ray samples are pulled to x_q: any sample, uniformly (Alg. 1: the queries are the ray
+    samples; a surface no view sees, e.g. the underside of a reconstructed floor, has samples near
+    it but no targets, so L_cd removes it), or samples drawn by rendering weight (only surfaces some
+    ray sees now are refined)."""
     start_step: int = 300
     """L_geo switches on after the cos-anneal warm-up has shaped a first surface."""
-    w_geo: float = 0.01
+    w_geo: float = 0.1
+    """The paper uses 0.01 and 0.1 (more compact) over 300k steps; our budgets are 1.6k–20k steps."""
     w_surf: float = 0.1
     w_global: float = 0.1
     detach_pull_gradient: bool = False

@@ -75,6 +75,13 @@ def resample_targets(state: BufferState, resolution: int, count: int, delta: flo
     return (ijk + jitter) / r * 2 - 1
 
 
+def pick_queries(weights: torch.Tensor, config: HiNeusConfig, generator: torch.Generator | None) -> torch.Tensor:
+    """Indices of the ray samples that are pulled to surface points x_q (HiNeusConfig.queries)."""
+    if config.queries == "weights":
+        return torch.multinomial(weights + 1e-6, config.points, replacement=True, generator=generator)
+    return torch.randint(len(weights), (config.points,), device=weights.device, generator=generator)
+
+
 def pull(points: torch.Tensor, sdf: torch.Tensor, gradients: torch.Tensor, detach_gradient: bool) -> torch.Tensor:
     """Eq. 4: x_q = x − f(x) ∇f/|∇f| (differentiable in f, and in ∇f unless detached)."""
     if detach_gradient:

@@ -113,8 +113,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
                 targets = hi_neus.resample_targets(previous, config.hi_neus.resolution, config.hi_neus.points,
                                                    config.hi_neus.contrast, generator)
                 if targets is not None:
-                    flat_w = out.weights.detach().reshape(-1) + 1e-6
-                    pick = torch.multinomial(flat_w, config.hi_neus.points, replacement=True, generator=generator)
+                    pick = hi_neus.pick_queries(out.weights.detach().reshape(-1), config.hi_neus, generator)
                     loss_geo, geo_terms = hi_neus.geometric_loss(
                         fields.sdf, out.points.reshape(-1, 3)[pick], out.sdf.reshape(-1)[pick],
                         out.gradients.reshape(-1, 3)[pick], targets, previous, config.hi_neus.resolution,

@@ -91,3 +91,13 @@ def test_fields_move_to_a_device_as_one_module():
     fields = Fields(FieldConfig(grid=GridConfig(levels=2, log2_table=10, max_resolution=8)))
     assert {p.device.type for p in fields.parameters()} == {"cpu"}
     assert fields.variance.inv_s().item() == torch.exp(torch.tensor(3.0)).item()
+
+
+def test_queries_are_any_ray_samples_or_drawn_by_weight():
+    weights = torch.zeros(1000)
+    weights[7] = 1.0  # one visible surface sample
+    generator = torch.Generator().manual_seed(0)
+    by_weight = hi_neus.pick_queries(weights, HiNeusConfig(queries="weights", points=500), generator)
+    anywhere = hi_neus.pick_queries(weights, HiNeusConfig(queries="samples", points=500), generator)
+    assert (by_weight == 7).float().mean() > 0.95
+    assert (anywhere == 7).sum() < 10 and len(anywhere.unique()) > 300  # unseen places get queries too
