@@ -228,6 +228,7 @@ def repair_and_decimate(mesh: trimesh.Trimesh, target_faces: int, smooth_steps: 
     meshset.meshing_remove_unreferenced_vertices()
     meshset.meshing_repair_non_manifold_edges()
     meshset.meshing_close_holes(maxholesize=30)
+    meshset.set_selection_none()  # close_holes selects the faces it adds; decimation would then touch only those
     if smooth_steps:
         meshset.apply_coord_taubin_smoothing(stepsmoothnum=smooth_steps)
     for preserve_topology in (True, False):

@@ -162,3 +162,10 @@ def test_a_bumpy_ground_is_cut_away_from_the_object_even_under_its_overhang():
     remnant = ground_remnants(scene, floor_top=-0.36)
     assert remnant[:len(ground.faces)].mean() > 0.97  # nearly all of the ground, under the body too
     assert remnant[len(ground.faces):].mean() < 0.01  # nearly none of the body
+
+
+def test_a_mesh_with_small_holes_is_still_decimated_to_the_budget():
+    mesh = coloured_sphere(subdivisions=6)  # 81,920 faces
+    mesh.update_faces(np.setdiff1d(np.arange(len(mesh.faces)), [10, 500, 9000]))  # three small holes
+    result = repair_and_decimate(mesh, DETAIL_BUDGETS["preview"])
+    assert abs(len(result.faces) - DETAIL_BUDGETS["preview"]) <= 0.05 * DETAIL_BUDGETS["preview"]
