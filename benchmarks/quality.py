@@ -72,10 +72,18 @@ def _guarded(label: str, measure) -> list[dict]:
         return [{"benchmark": label, "seconds": None, "error": error.paragraph()}]
 
 
-def _training(outcomes: dict) -> dict:
+def _training(outcomes: dict, work: Path) -> dict:
+    """Training figures, and the held-out PSNR over the object's pixels (the paper's and
+    Neuralangelo's protocol; the masks are the capture's own, never used to train)."""
+    import torch
+
+    from capture2mesh.evaluation.psnr import held_out_psnr
+
     train = outcomes["train"].manifest
+    psnr = held_out_psnr(work, None, 160, torch.device("cpu"))  # the run just finished: run.json is its
     return {"train_s": train["figures"]["seconds"], "samples_per_s": train["figures"]["samples_per_second"],
-            "psnr_holdout_db": round(train["figures"]["psnr_holdout"], 2), "train_peak_mb": train["peak_rss_mb"]}
+            "psnr_holdout_db": round(train["figures"]["psnr_holdout"], 2), "train_peak_mb": train["peak_rss_mb"],
+            "psnr_masked_db": psnr["psnr_masked"]}
 
 
 def synthetic_rows(scene: str, capture: Path, work: Path, train: dict[str, str]) -> list[dict]:
@@ -85,7 +93,7 @@ def synthetic_rows(scene: str, capture: Path, work: Path, train: dict[str, str])
         transforms = outcomes["normalize"].folder / "transforms.json"
         raw = grade(trimesh.load(outcomes["extract"].folder / "raw.ply", process=False), capture, transforms)
         cleaned = grade(trimesh.load(outcomes["cleanup"].folder / "mesh.ply", process=False), capture, transforms)
-        rows.append({"benchmark": f"{scene}: {label}", "seconds": round(seconds, 1), **_training(outcomes),
+        rows.append({"benchmark": f"{scene}: {label}", "seconds": round(seconds, 1), **_training(outcomes, work),
                      "unmasked_cd_pct_diag": raw["unmasked_chamfer_pct_diagonal"],
                      "masked_cd_pct_diag": raw["masked_chamfer_pct_diagonal"],
                      "noise_pct_raw": raw["noise_percent"], "raw_faces": raw["faces"],
@@ -124,7 +132,7 @@ def dtu_rows(scan: str, folder: Path, work: Path, train: dict[str, str]) -> list
         seconds, outcomes = _run(folder, work, {**train, **variant}, until="extract")  # the paper grades the raw mesh
         raw = trimesh.load(outcomes["extract"].folder / "raw.ply", process=False)
         culled = cull_by_visual_hull(raw, projections, masks, dilation_px=12)
-        row = {"benchmark": f"{scan}: {label}", "seconds": round(seconds, 1), **_training(outcomes),
+        row = {"benchmark": f"{scan}: {label}", "seconds": round(seconds, 1), **_training(outcomes, work),
                "noise_pct_raw": round(culled.noise_percent, 2), "raw_faces": culled.faces,
                "paper": {method: {"noise_pct": v[0], "psnr": v[1]} for method, v in PAPER[scan].items()}}
         try:  # the exported mesh: mask-free isolation on a capture without sparse points

@@ -128,7 +128,7 @@ def main() -> None:
 
 
 QUALITY_COLUMNS = (("unmasked CD % diag", "unmasked_cd_pct_diag"), ("masked CD % diag", "masked_cd_pct_diag"),
-                   ("PSNR dB", "psnr_holdout_db"), ("Noise% (raw)", "noise_pct_raw"),
+                   ("PSNR dB", "psnr_holdout_db"), ("masked PSNR dB", "psnr_masked_db"), ("Noise% (raw)", "noise_pct_raw"),
                    ("export Noise%", "export_noise_pct"), ("export completeness @1 %", "export_completeness_1pct"),
                    ("… of the seen GT", "export_completeness_seen_1pct"),
                    ("train s", "train_s"), ("samples/s", "samples_per_s"), ("peak MB", "train_peak_mb"))
@@ -147,7 +147,7 @@ def _quality_table(rows: list[dict]) -> list[str]:
         lines.append(f"| {row['benchmark']} | " + " | ".join(str(row.get(key, "")) for _, key in QUALITY_COLUMNS) + " |")
         if "dtu" in row["benchmark"] and "Hi-NeuS" in row["benchmark"]:
             for method, values in row["paper"].items():
-                cells = {"psnr_holdout_db": values["psnr"], "noise_pct_raw": values["noise_pct"]}
+                cells = {"psnr_masked_db": values["psnr"], "noise_pct_raw": values["noise_pct"]}
                 lines.append(f"| {row['benchmark'].split(':')[0]}: paper, {method} | "
                              + " | ".join(str(cells.get(key, "")) for _, key in QUALITY_COLUMNS) + " |")
     return lines
