@@ -9,6 +9,8 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from capture2mesh.capture.normalize import rotation_to_z
+
 DETAIL_BUDGETS = {"xr": 10_000, "preview": 25_000, "reduced": 50_000, "medium": 100_000, "full": 250_000}
 """Face budgets of the detail presets (Apple Object Capture's levels; headsets want ≤ 10k–50k)."""
 
@@ -109,18 +111,6 @@ def _refined(plane: GroundPlane, centres: np.ndarray, normals: np.ndarray, weigh
     return GroundPlane(normal, float(normal @ mean), plane.area_fraction)
 
 
-def rotation_to_up(normal: np.ndarray) -> np.ndarray:
-    """A rotation taking `normal` to +z (Rodrigues; the identity when they already agree)."""
-    z = np.array([0.0, 0.0, 1.0])
-    axis = np.cross(normal, z)
-    sine, cosine = np.linalg.norm(axis), float(normal @ z)
-    if sine < 1e-9:
-        return np.eye(3) if cosine > 0 else np.diag([1.0, -1.0, -1.0])
-    k = axis / sine
-    skew = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + sine * skew + (1 - cosine) * skew @ skew
-
-
 def ground_remnants(mesh: trimesh.Trimesh, floor_top: float, lift: float = 0.08, margin: float = 0.04) -> np.ndarray:
     """Faces of a bumpy reconstructed ground that the flat-band cut misses: low faces (below
     `floor_top` + `lift`, or a quarter of the object's height if that is less) lying outside the
@@ -200,7 +190,7 @@ def isolate_on_plane(mesh: trimesh.Trimesh, plane: GroundPlane,
     """isolate_object for a ground that is not horizontal in unit coordinates: rotate its normal to
     +z about the centre, isolate, rotate back."""
     rotation = np.eye(4)
-    rotation[:3, :3] = rotation_to_up(plane.normal)
+    rotation[:3, :3] = rotation_to_z(plane.normal)
     upright = mesh.copy()
     upright.apply_transform(rotation)
     kept, stats = isolate_object(upright, plane.height, **options)

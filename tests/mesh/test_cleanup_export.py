@@ -97,7 +97,7 @@ def test_isolation_removes_a_raised_floor_patch_but_keeps_the_objects_walls():
 
 def _tilted_scene(tilt_deg: float):
     """An object on a table whose normal is tilted `tilt_deg` from +z, cameras on an arc above it."""
-    from capture2mesh.mesh.cleanup import rotation_to_up
+    from capture2mesh.capture.normalize import rotation_to_z
 
     body = trimesh.creation.icosphere(subdivisions=4, radius=0.3)
     table = _floor(-0.35, 1.4).subdivide()
@@ -105,7 +105,7 @@ def _tilted_scene(tilt_deg: float):
     angle = np.radians(tilt_deg)
     normal = np.array([np.sin(angle), 0.0, np.cos(angle)])
     tilt = np.eye(4)
-    tilt[:3, :3] = rotation_to_up(normal).T  # +z → normal
+    tilt[:3, :3] = rotation_to_z(normal).T  # +z → normal
     scene.apply_transform(tilt)
     azimuth = np.linspace(0, 2 * np.pi, 12, endpoint=False)
     cameras = np.stack([2.5 * np.cos(azimuth), 2.5 * np.sin(azimuth), np.full(12, 1.2)], -1) @ tilt[:3, :3].T
