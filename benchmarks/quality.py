@@ -72,7 +72,7 @@ def _guarded(label: str, measure) -> list[dict]:
         return [{"benchmark": label, "seconds": None, "error": error.paragraph()}]
 
 
-def _training(outcomes: dict, work: Path) -> dict:
+def _training(outcomes: dict, work: Path, masks: Path | None = None) -> dict:
     """Training figures, and the held-out PSNR over the object's pixels (the paper's and
     Neuralangelo's protocol; the masks are the capture's own, never used to train)."""
     import torch
@@ -80,7 +80,7 @@ def _training(outcomes: dict, work: Path) -> dict:
     from capture2mesh.evaluation.psnr import held_out_psnr
 
     train = outcomes["train"].manifest
-    psnr = held_out_psnr(work, None, 160, torch.device("cpu"))  # the run just finished: run.json is its
+    psnr = held_out_psnr(work, masks, 160, torch.device("cpu"))  # the run just finished: run.json is its
     return {"train_s": train["figures"]["seconds"], "samples_per_s": train["figures"]["samples_per_second"],
             "psnr_holdout_db": round(train["figures"]["psnr_holdout"], 2), "train_peak_mb": train["peak_rss_mb"],
             "psnr_masked_db": psnr["psnr_masked"]}
@@ -93,7 +93,7 @@ def synthetic_rows(scene: str, capture: Path, work: Path, train: dict[str, str])
         transforms = outcomes["normalize"].folder / "transforms.json"
         raw = grade(trimesh.load(outcomes["extract"].folder / "raw.ply", process=False), capture, transforms)
         cleaned = grade(trimesh.load(outcomes["cleanup"].folder / "mesh.ply", process=False), capture, transforms)
-        rows.append({"benchmark": f"{scene}: {label}", "seconds": round(seconds, 1), **_training(outcomes, work),
+        rows.append({"benchmark": f"{scene}: {label}", "seconds": round(seconds, 1), **_training(outcomes, work, capture / "masks"),
                      "unmasked_cd_pct_diag": raw["unmasked_chamfer_pct_diagonal"],
                      "masked_cd_pct_diag": raw["masked_chamfer_pct_diagonal"],
                      "noise_pct_raw": raw["noise_percent"], "raw_faces": raw["faces"],

@@ -37,8 +37,8 @@ class TrainParams:
     buffer_resolution: int = setting(64, "Hi-NeuS grid-buffer resolution (32, 64 or 128).")
     refresh_every: int = setting(10, "Steps accumulated before the buffer is refreshed.")
     geo_start: int = setting(400, "Step at which L_geo switches on.")
-    w_geo: float = setting(0.1, "L_geo weight: the paper's 0.01 or 0.1 (more compact). At our short budgets 0.1: on the "
-                                "example it cut raw Noise% by a third at 1600 steps; 1.0 cost 1.5 dB of PSNR.")
+    w_geo: float = setting(0.01, "L_geo weight: the paper's 0.01, or 0.1 (more compact: on the example a quarter to a "
+                                 "third less raw Noise% at 1600 steps, but 0.1–0.7 dB less PSNR; 1.0 cost 1.5 dB).")
     geo_queries: Literal["samples", "weights"] = setting(
         "samples", "Ray samples pulled to the surface for L_geo: any (removes surfaces no view sees) or by rendering weight.")
     image_max_side: int = setting(320, "Training images are resized to this longest side.")
