@@ -68,7 +68,8 @@ def grade(mesh_unit: trimesh.Trimesh, capture: Path, normalized_transforms: Path
               "noise_percent_area": round(culled.noise_percent_area, 3), "diagonal": round(diagonal, 4),
               "unmasked_chamfer_pct_diagonal": round(100 * unmasked.overall / diagonal, 3)}
     if len(culled.kept.faces) == 0:
-        return result | {"masked_chamfer_pct_diagonal": float("nan"), "completeness_1pct": 0.0}
+        return result | {"masked_chamfer_pct_diagonal": float("nan"), "completeness_1pct": 0.0,
+                         "completeness_seen_1pct": 0.0}
     predicted = sample_surface(culled.kept, spacing)
     scores = chamfer(predicted, truth_points, max_dist=0.2 * diagonal, tau=0.01 * diagonal)
     seen = _seen_truth(capture, truth, truth_points, projections, offset=2 * spacing)
