@@ -53,12 +53,11 @@ def _run(source: Path, work: Path, train: dict[str, str], until: str | None = No
     started = time.perf_counter()
     finished = subprocess.run(command, capture_output=True, text=True)
     seconds = time.perf_counter() - started
-    stages = json.loads(summary.read_text())["stages"] if summary.exists() else []
     if finished.returncode != 0:
         tail = (finished.stdout + finished.stderr).strip().splitlines()[-3:]
         raise UserFacingError(f"`capture2mesh run` exited with {finished.returncode}: {' '.join(tail)}")
     outcomes = {}
-    for stage in stages:
+    for stage in json.loads(summary.read_text())["stages"]:
         folder = stage_folder(work, stage["stage"], stage["key"])
         outcomes[stage["stage"]] = Outcome(folder, json.loads((folder / "manifest.json").read_text()))
     return seconds, outcomes
