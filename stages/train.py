@@ -41,6 +41,8 @@ class TrainParams:
                                  "third less raw Noise% at 1600 steps, but 0.1–0.7 dB less PSNR; 1.0 cost 1.5 dB).")
     geo_queries: Literal["samples", "weights"] = setting(
         "samples", "Ray samples pulled to the surface for L_geo: any (removes surfaces no view sees) or by rendering weight.")
+    geo_margin: float = setting(0.0, "L_cd hinge in buffer cells: pulled points nearer the pseudo-surface than this are "
+                                     "left to the photometric loss (0: eq. 7 as written).")
     image_max_side: int = setting(320, "Training images are resized to this longest side.")
     seed: int = setting(0, "Random seed.")
     device: Literal["auto", "cpu", "cuda"] = runtime("auto", "auto: CUDA when available, else the CPU.")
@@ -59,7 +61,8 @@ def train_config(params: TrainParams) -> TrainConfig:
                             background_samples=params.background_samples, anneal_steps=params.anneal_steps),
         hi_neus=HiNeusConfig(enabled=params.hi_neus, resolution=params.buffer_resolution,
                              refresh_every=params.refresh_every, start_step=params.geo_start,
-                             w_geo=params.w_geo, queries=params.geo_queries),
+                             w_geo=params.w_geo, queries=params.geo_queries,
+                             margin=params.geo_margin),
     )
 
 

@@ -99,13 +99,22 @@ def nearest(a: torch.Tensor, b: torch.Tensor, chunk: int = 4096) -> torch.Tensor
     return ((a - b[match]) ** 2).sum(-1)
 
 
+def beyond_margin(squared: torch.Tensor, margin: float) -> torch.Tensor:
+    """Squared distances with the first `margin` of each distance taken off (a hinge; 0 keeps them)."""
+    if margin <= 0:
+        return squared
+    return (torch.sqrt(squared + 1e-12) - margin).clamp_min(0.0) ** 2
+
+
 def geometric_loss(field: SDFField, queries: torch.Tensor, sdf: torch.Tensor, gradients: torch.Tensor,
                    targets: torch.Tensor, state: BufferState, resolution: int,
                    config: HiNeusConfig) -> tuple[torch.Tensor, dict[str, float]]:
     """L_geo (eq. 10) for pulled points of `queries` against the resampled targets."""
     pulled = pull(queries, sdf, gradients, config.detach_pull_gradient)
     to_targets = nearest(pulled, targets)
-    loss_cd = 0.5 * (to_targets.mean() + nearest(targets, pulled).mean())  # eq. 7, squared distances
+    margin = config.margin * 2.0 / resolution  # cells → unit-cube lengths
+    loss_cd = 0.5 * (beyond_margin(to_targets, margin).mean()
+                     + beyond_margin(nearest(targets, pulled), margin).mean())  # eq. 7, squared distances
     index, inside = cell_index(pulled, resolution)
     keep = inside & state.valid[index]  # x_q': inside the cube, in cells some ray sample reached
     if keep.any():

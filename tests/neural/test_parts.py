@@ -101,3 +101,22 @@ def test_queries_are_any_ray_samples_or_drawn_by_weight():
     anywhere = hi_neus.pick_queries(weights, HiNeusConfig(queries="samples", points=500), generator)
     assert (by_weight == 7).float().mean() > 0.95
     assert (anywhere == 7).sum() < 10 and len(anywhere.unique()) > 300  # unseen places get queries too
+
+
+def test_the_margin_leaves_points_near_the_pseudo_surface_to_the_photometric_loss():
+    field = SDFField(FieldConfig(init_radius=0.5, grid=GridConfig(levels=2, log2_table=10, max_resolution=8)))
+    with torch.no_grad():
+        field.net[-1].weight.zero_()  # exactly the sphere of radius 0.5
+    sphere = torch.nn.functional.normalize(torch.randn(4000, 3), dim=-1)
+    queries = sphere * 0.4  # pulled onto the sphere, each right below one target
+    sdf, _, gradient = field.with_gradient(queries)
+    state = hi_neus.BufferState(torch.ones(64 ** 3), torch.zeros(64 ** 3), torch.ones(64 ** 3, dtype=torch.bool))
+    cell = 2.0 / 64
+    half_a_cell_out = sphere * (0.5 + 0.5 * cell)
+    three_cells_out = sphere * (0.5 + 3 * cell)
+    config = HiNeusConfig(margin=1.0)
+    near, terms = hi_neus.geometric_loss(field, queries, sdf, gradient, half_a_cell_out, state, 64, config)
+    far, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, three_cells_out, state, 64, config)
+    unhinged, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, half_a_cell_out, state, 64, HiNeusConfig())
+    assert terms["cd"] == 0.0 < unhinged.item()
+    assert far.item() > 0.5 * (2 * cell) ** 2  # beyond the margin, the distance left still counts
