@@ -43,6 +43,8 @@ class TrainParams:
         "samples", "Ray samples pulled to the surface for L_geo: any (removes surfaces no view sees) or by rendering weight.")
     geo_margin: float = setting(0.0, "L_cd hinge in buffer cells: pulled points nearer the pseudo-surface than this are "
                                      "left to the photometric loss (0: eq. 7 as written).")
+    w_surf: float = setting(0.1, "Weight of L_surf (eq. 9: pulled points should have f = 0) inside L_geo.")
+    w_global: float = setting(0.1, "Weight of L_global (eq. 8: the buffer's |f| should match the distance to the targets) inside L_geo.")
     image_max_side: int = setting(320, "Training images are resized to this longest side.")
     seed: int = setting(0, "Random seed.")
     device: Literal["auto", "cpu", "cuda"] = runtime("auto", "auto: CUDA when available, else the CPU.")
@@ -62,7 +64,7 @@ def train_config(params: TrainParams) -> TrainConfig:
         hi_neus=HiNeusConfig(enabled=params.hi_neus, resolution=params.buffer_resolution,
                              refresh_every=params.refresh_every, start_step=params.geo_start,
                              w_geo=params.w_geo, queries=params.geo_queries,
-                             margin=params.geo_margin),
+                             margin=params.geo_margin, w_surf=params.w_surf, w_global=params.w_global),
     )
 
 
