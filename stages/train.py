@@ -41,7 +41,7 @@ class TrainParams:
                                  "third less raw Noise% at 1600 steps, but 0.1–0.7 dB less PSNR; 1.0 cost 1.5 dB).")
     geo_queries: Literal["samples", "weights"] = setting(
         "samples", "Ray samples pulled to the surface for L_geo: any (removes surfaces no view sees) or by rendering weight.")
-    geo_margin: float = setting(0.0, "L_cd hinge in buffer cells: pulled points nearer the pseudo-surface than this are "
+    geo_margin: float = setting(0.0, "L_cd/L_global hinge in buffer cells: pulled points nearer the pseudo-surface than this are "
                                      "left to the photometric loss (0: eq. 7 as written).")
     w_surf: float = setting(0.1, "Weight of L_surf (eq. 9: pulled points should have f = 0) inside L_geo.")
     w_global: float = setting(0.1, "Weight of L_global (eq. 8: the buffer's |f| should match the distance to the targets) inside L_geo.")

@@ -88,10 +88,11 @@ class HiNeusConfig:
     w_surf: float = 0.1
     w_global: float = 0.1
     margin: float = 0.0
-    """L_cd's hinge, in buffer cells: a pulled point closer than this to its nearest target (and a
-    target closer to its nearest pulled point) costs nothing. The pseudo-surface is known only to a
-    cell, so near it the photometric loss alone places the surface; only what lies farther (surfaces
-    no view supports) is pulled. 0: eq. 7 as written."""
+    """A hinge on the distances of L_cd (eq. 7) and L_global (eq. 8), in buffer cells: a pulled point
+    closer than this to its nearest target (and a target closer to its nearest pulled point) costs
+    nothing. The pseudo-surface is known only to a cell, so near it the photometric loss alone
+    places the surface; only what lies farther (surfaces no view supports) is pulled. 0: the
+    equations as written."""
     detach_pull_gradient: bool = False
     """Detach ∇f in the pulling step x_q = x − f ∇f/|∇f| (eq. 4); False lets both terms learn."""
 

@@ -100,7 +100,8 @@ def nearest(a: torch.Tensor, b: torch.Tensor, chunk: int = 4096) -> torch.Tensor
 
 
 def beyond_margin(squared: torch.Tensor, margin: float) -> torch.Tensor:
-    """Squared distances with the first `margin` of each distance taken off (a hinge; 0 keeps them)."""
+    """Squared distances with the first `margin` of each distance taken off (a hinge; 0 keeps them):
+    within a buffer cell of the pseudo-surface, where x_t is only a jittered guess, nothing pulls."""
     if margin <= 0:
         return squared
     return (torch.sqrt(squared + 1e-12) - margin).clamp_min(0.0) ** 2
@@ -121,7 +122,8 @@ def geometric_loss(field: SDFField, queries: torch.Tensor, sdf: torch.Tensor, gr
         kept = pulled[keep]
         loss_surf = field.sdf(kept).abs().mean()  # eq. 9: surface points should have f = 0
         buffered = state.sdf[index[keep]].abs()  # eq. 8: |f(x_q')| read from the buffer
-        loss_global = (buffered - to_targets[keep].sqrt()).abs().mean()
+        distance = (torch.sqrt(to_targets[keep] + 1e-12) - margin).clamp_min(0.0)  # the same hinge as L_cd
+        loss_global = (buffered - distance).abs().mean()
     else:
         loss_surf = loss_global = pulled.new_tensor(0.0)
     loss = loss_cd + config.w_surf * loss_surf + config.w_global * loss_global

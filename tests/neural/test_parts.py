@@ -119,4 +119,5 @@ def test_the_margin_leaves_points_near_the_pseudo_surface_to_the_photometric_los
     far, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, three_cells_out, state, 64, config)
     unhinged, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, half_a_cell_out, state, 64, HiNeusConfig())
     assert terms["cd"] == 0.0 < unhinged.item()
+    assert terms["global"] == 0.0  # the buffer says |f| = 0 there, and within the margin d counts as 0 too
     assert far.item() > 0.5 * (2 * cell) ** 2  # beyond the margin, the distance left still counts
