@@ -37,13 +37,15 @@ class TrainParams:
     buffer_resolution: int = setting(64, "Hi-NeuS grid-buffer resolution (32, 64 or 128).")
     refresh_every: int = setting(10, "Steps accumulated before the buffer is refreshed.")
     geo_start: int = setting(400, "Step at which L_geo switches on.")
-    w_geo: float = setting(0.01, "L_geo weight: the paper's 0.01, or 0.1 (more compact: on the example a quarter to a "
-                                 "third less raw Noise% at 1600 steps, but 0.1–0.7 dB less PSNR; 1.0 cost 1.5 dB).")
+    w_geo: float = setting(1.0, "L_geo weight (eq. 12). The paper's 0.01 or 0.1 are for 300k steps; with the 1-cell margin, "
+                                "1.0 at our 1.6k removed 44 % of the example's raw Noise% with the object's PSNR kept.")
     geo_queries: Literal["samples", "weights"] = setting(
         "samples", "Ray samples pulled to the surface for L_geo: any (removes surfaces no view sees) or by rendering weight.")
-    geo_margin: float = setting(0.0, "L_cd/L_global hinge in buffer cells: pulled points nearer the pseudo-surface than this are "
-                                     "left to the photometric loss (0: eq. 7 as written).")
-    w_surf: float = setting(0.1, "Weight of L_surf (eq. 9: pulled points should have f = 0) inside L_geo.")
+    geo_margin: float = setting(1.0, "L_cd/L_global hinge in buffer cells: pulled points nearer the pseudo-surface than this are "
+                                     "left to the photometric loss (0: eqs. 7–8 as written; at w_geo 1 that cost the example 1.5 dB of "
+                                     "held-out PSNR and 70 % more masked Chamfer).")
+    w_surf: float = setting(0.0, "Weight of L_surf (eq. 9: pulled points should have f = 0) inside L_geo. 0 by default: at our "
+                                 "budgets 0.1 cost 0.5 dB of the object's PSNR and raised its masked Chamfer by 12 %.")
     w_global: float = setting(0.1, "Weight of L_global (eq. 8: the buffer's |f| should match the distance to the targets) inside L_geo.")
     image_max_side: int = setting(320, "Training images are resized to this longest side.")
     seed: int = setting(0, "Random seed.")

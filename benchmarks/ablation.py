@@ -1,0 +1,83 @@
+"""Hi-NeuS ablation: training variants on one synthetic capture, all on the same poses.
+
+    python benchmarks/ablation.py [--mesh duck.obj] [--work DIR] hi_neus=false w_geo=1.0,geo_margin=1 ...
+
+Each argument is one variant: `train.*` overrides joined by commas (`-` for the defaults). Every
+variant runs the preview pipeline up to `extract` in one work directory, so frames, poses and
+normalize are computed once and shared. Rows: training time and speed, held-out PSNR (whole frame
+and over the object's pixels), and the raw mesh's unmasked / masked Chamfer and Noise% (the paper's
+protocol). Writes benchmarks/results/<date>-<host>-ablation[-<mesh>].{json,md}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import socket
+import sys
+import time
+from pathlib import Path
+
+import trimesh
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from quality import _run, _training
+from run import RESULTS, _commit
+
+from capture2mesh.evaluation.synthetic import grade
+from capture2mesh.synthetic.render import ExampleSpec, render_example
+
+COLUMNS = (("train s", "train_s"), ("samples/s", "samples_per_s"), ("PSNR dB", "psnr_holdout_db"),
+           ("masked PSNR dB", "psnr_masked_db"), ("unmasked CD % diag", "unmasked_cd_pct_diag"),
+           ("masked CD % diag", "masked_cd_pct_diag"), ("Noise %", "noise_pct_raw"), ("faces", "raw_faces"))
+
+
+def variant_row(capture: Path, work: Path, variant: str) -> dict:
+    train = dict(item.split("=", 1) for item in variant.split(",")) if variant != "-" else {}
+    seconds, outcomes = _run(capture / "video.mp4", work, train, until="extract")
+    transforms = outcomes["normalize"].folder / "transforms.json"
+    raw = grade(trimesh.load(outcomes["extract"].folder / "raw.ply", process=False), capture, transforms)
+    return {"variant": variant, "seconds": round(seconds, 1), **_training(outcomes, work, capture / "masks"),
+            "unmasked_cd_pct_diag": raw["unmasked_chamfer_pct_diagonal"],
+            "masked_cd_pct_diag": raw["masked_chamfer_pct_diagonal"], "noise_pct_raw": raw["noise_percent"],
+            "raw_faces": raw["faces"]}
+
+
+def table(rows: list[dict]) -> list[str]:
+    lines = ["| variant | " + " | ".join(name for name, _ in COLUMNS) + " |", "|---" * (len(COLUMNS) + 1) + "|"]
+    for row in rows:
+        lines.append(f"| {row['variant']} | " + " | ".join(str(row.get(key, "")) for _, key in COLUMNS) + " |")
+    return lines
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("variants", nargs="+", help="train.* overrides per variant, e.g. w_geo=1.0,geo_margin=1")
+    parser.add_argument("--mesh", type=Path, help="Render this textured mesh instead of the bundled example object.")
+    parser.add_argument("--work", type=Path, help="Work directory to keep (default: a fresh one under results/.work).")
+    args = parser.parse_args()
+    commit = _commit()
+    name = args.mesh.stem.lower() if args.mesh else "example"
+    work = args.work or RESULTS / ".work" / name
+    capture = work.parent / f"{work.name}-capture"
+    if not (capture / "video.mp4").exists():
+        render_example(capture, ExampleSpec(mesh=str(args.mesh)) if args.mesh else ExampleSpec())
+    rows = []
+    for variant in args.variants:
+        rows.append(variant_row(capture, work, variant))
+        print(json.dumps(rows[-1]), flush=True)
+    result = {"date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "host": socket.gethostname(),
+              "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.platform()}",
+              "commit": commit, "command": " ".join(["python", *sys.argv]), "capture": name, "rows": rows}
+    stem = f"{time.strftime('%Y-%m-%d')}-{socket.gethostname()}-ablation-{name}"
+    (RESULTS / f"{stem}.json").write_text(json.dumps(result, indent=2) + "\n")
+    lines = [f"# Hi-NeuS ablation on {name}, {result['date']}", "", f"- machine: {result['machine']}",
+             f"- commit: {commit}", f"- command: `{result['command']}`", "", *table(rows)]
+    (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
