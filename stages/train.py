@@ -44,6 +44,8 @@ class TrainParams:
     geo_margin: float = setting(1.0, "L_cd/L_global hinge in buffer cells: pulled points nearer the pseudo-surface than this are "
                                      "left to the photometric loss (0: eqs. 7–8 as written; at w_geo 1 that cost the example 1.5 dB of "
                                      "held-out PSNR and 70 % more masked Chamfer).")
+    geo_contrast: float = setting(1.0, "δ of the buffer's contrast w' = max(w + δ(w − mean w), 0) before targets are drawn "
+                                       "(0: targets follow the averaged weights as they are).")
     w_surf: float = setting(0.0, "Weight of L_surf (eq. 9: pulled points should have f = 0) inside L_geo. 0 by default: at our "
                                  "budgets 0.1 cost 0.5 dB of the object's PSNR and raised its masked Chamfer by 12 %.")
     w_global: float = setting(0.1, "Weight of L_global (eq. 8: the buffer's |f| should match the distance to the targets) inside L_geo.")
@@ -66,7 +68,8 @@ def train_config(params: TrainParams) -> TrainConfig:
         hi_neus=HiNeusConfig(enabled=params.hi_neus, resolution=params.buffer_resolution,
                              refresh_every=params.refresh_every, start_step=params.geo_start,
                              w_geo=params.w_geo, queries=params.geo_queries,
-                             margin=params.geo_margin, w_surf=params.w_surf, w_global=params.w_global),
+                             margin=params.geo_margin, contrast=params.geo_contrast, w_surf=params.w_surf,
+                             w_global=params.w_global),
     )
 
 
