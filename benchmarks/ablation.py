@@ -56,12 +56,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("variants", nargs="+", help="train.* overrides per variant, e.g. w_geo=1.0,geo_margin=1")
     parser.add_argument("--mesh", type=Path, help="Render this textured mesh instead of the bundled example object.")
-    parser.add_argument("--work", type=Path, help="Work directory to keep (default: a fresh one under results/.work).")
+    parser.add_argument("--work", type=Path, help="Work directory, kept between runs (default: results/.work/<capture>).")
+    parser.add_argument("--capture", type=Path, help="An already rendered capture (default: rendered beside the work directory).")
     args = parser.parse_args()
     commit = _commit()
-    name = args.mesh.stem.lower() if args.mesh else "example"
+    name = args.mesh.stem.lower() if args.mesh else (args.capture.name if args.capture else "example")
     work = args.work or RESULTS / ".work" / name
-    capture = work.parent / f"{work.name}-capture"
+    capture = args.capture or work.parent / f"{work.name}-capture"
     if not (capture / "video.mp4").exists():
         render_example(capture, ExampleSpec(mesh=str(args.mesh)) if args.mesh else ExampleSpec())
     rows = []
