@@ -38,7 +38,8 @@ class TrainParams:
     refresh_every: int = setting(10, "Steps accumulated before the buffer is refreshed.")
     geo_start: int = setting(400, "Step at which L_geo switches on.")
     w_geo: float = setting(1.0, "L_geo weight (eq. 12). The paper's 0.01 or 0.1 are for 300k steps; with the 1-cell margin, "
-                                "1.0 at our 1.6k removed 44 % of the example's raw Noise% with the object's PSNR kept.")
+                                "1.0 at our 1.6k steps took 44 % off the example's raw Noise% with the object's PSNR kept, "
+                                "22 % off the bunny's at 0.9 dB less PSNR.")
     geo_queries: Literal["samples", "weights"] = setting(
         "samples", "Ray samples pulled to the surface for L_geo: any (removes surfaces no view sees) or by rendering weight.")
     geo_margin: float = setting(1.0, "L_cd/L_global hinge in buffer cells: pulled points nearer the pseudo-surface than this are "
