@@ -45,6 +45,7 @@ class TrainParams:
     geo_margin: float = setting(1.0, "L_cd/L_global hinge in buffer cells: pulled points nearer the pseudo-surface than this are "
                                      "left to the photometric loss (0: eqs. 7–8 as written; at w_geo 1 that cost the example 1.5 dB of "
                                      "held-out PSNR and 70 % more masked Chamfer).")
+    geo_points: int = setting(1024, "Pulled points x_q and targets x_t per step (each of the two sets).")
     geo_contrast: float = setting(1.0, "δ of the buffer's contrast w' = max(w + δ(w − mean w), 0) before targets are drawn "
                                        "(0: targets follow the averaged weights as they are).")
     w_surf: float = setting(0.0, "Weight of L_surf (eq. 9: pulled points should have f = 0) inside L_geo. 0 by default: at our "
@@ -69,8 +70,8 @@ def train_config(params: TrainParams) -> TrainConfig:
         hi_neus=HiNeusConfig(enabled=params.hi_neus, resolution=params.buffer_resolution,
                              refresh_every=params.refresh_every, start_step=params.geo_start,
                              w_geo=params.w_geo, queries=params.geo_queries,
-                             margin=params.geo_margin, contrast=params.geo_contrast, w_surf=params.w_surf,
-                             w_global=params.w_global),
+                             margin=params.geo_margin, contrast=params.geo_contrast, points=params.geo_points,
+                             w_surf=params.w_surf, w_global=params.w_global),
     )
 
 
