@@ -101,7 +101,7 @@ def short_training(capture: Path, device: torch.device, steps: int = 60) -> dict
     from capture2mesh.neural.config import FieldConfig, GridConfig, TrainConfig
     from capture2mesh.neural.train import train
 
-    config = TrainConfig(steps=steps, rays_per_step=512, image_max_side=200, preview_every=0, log_every=10,
+    config = TrainConfig(steps=steps, rays_per_step=512, image_max_side=200, preview_every=0, log_every=5,
                          checkpoint_every=10**6, psnr_max_side=60,
                          model=FieldConfig(gradient="analytic", grid=GridConfig(levels=8, log2_table=16,
                                                                                 max_resolution=256, native=False)))
@@ -111,7 +111,8 @@ def short_training(capture: Path, device: torch.device, steps: int = 60) -> dict
             "last_loss": result.history[-1]["loss"], "psnr_holdout": result.psnr_holdout}
 
 
-def full_preset_training(capture: Path, minutes: float, device: torch.device) -> dict:
+def full_preset_training(capture: Path, minutes: float, device: torch.device, probe_steps: int = 40,
+                         max_steps: int | None = None) -> dict:
     from capture2mesh.pipelines.full import PIPELINE
     from capture2mesh.stages.train import TrainParams, train_config
 
@@ -120,9 +121,9 @@ def full_preset_training(capture: Path, minutes: float, device: torch.device) ->
     preset = next(step.params for step in PIPELINE.steps if step.stage.name == "train")
     config = replace(train_config(replace(TrainParams(), **preset)), preview_every=0, checkpoint_every=10**6)
     with tempfile.TemporaryDirectory() as folder:  # the rate at this preset, from 40 steps
-        _, probe = train(capture, Path(folder), replace(config, steps=40, holdout_every=0), device)
-    budget_steps = int(40 / max(probe.seconds, 1e-6) * minutes * 60)
-    steps = max(100, min(config.steps, budget_steps))
+        _, probe = train(capture, Path(folder), replace(config, steps=probe_steps, holdout_every=0), device)
+    budget_steps = int(probe_steps / max(probe.seconds, 1e-6) * minutes * 60)
+    steps = min(max(100, min(config.steps, budget_steps)), max_steps or config.steps)
     scaled = replace(config, steps=steps, hi_neus=replace(config.hi_neus, start_step=min(config.hi_neus.start_step, steps // 4)),
                      render=replace(config.render, anneal_steps=min(config.render.anneal_steps, steps // 4)))
     if device.type == "cuda":
@@ -144,9 +145,10 @@ def check(capture: Path, out: Path, minutes: float, device: torch.device) -> Non
               "torch": torch.__version__, "python": platform.python_version(), "capture": str(capture)}
     report["parity_max_abs_difference"] = parity = field_parity(device)
     print(json.dumps(parity), flush=True)
-    report["short_training"] = [short_training(capture, d) for d in (torch.device("cpu"), device)]
+    smoke = device.type == "cpu"  # the script checking itself here: the smallest sizes that run every line
+    report["short_training"] = [short_training(capture, d, 12 if smoke else 60) for d in (torch.device("cpu"), device)]
     print(json.dumps(report["short_training"]), flush=True)
-    report["full_preset"] = full_preset_training(capture, minutes, device)
+    report["full_preset"] = full_preset_training(capture, minutes, device, *((2, 3) if smoke else ()))
     report["parity_ok"] = all(value < 1e-3 for value in parity.values())
     report["both_learn"] = all(run["last_loss"] < run["first_loss"] for run in report["short_training"])
     out.mkdir(parents=True, exist_ok=True)
