@@ -2,7 +2,7 @@
 
 Here, on the CPU, once (the data beside the checkout does not travel to the GPU machine):
     python benchmarks/cuda.py prepare ../shared/data/dtu_scan24 out/gpu-dtu24
-runs the pipeline up to `normalize` and copies its output with JPEG images (about 20 MB), so that
+runs the pipeline up to `normalize` and copies its output with JPEG images (7.2 MiB for DTU scan 24), so that
 it can be carried. On the GPU machine (its image has torch, numpy, cv2 and rich):
     python3 benchmarks/cuda.py check out/gpu-dtu24 --out $OUT     (carry: out/gpu-dtu24)
 1. parity: the same fields (initialised on the CPU) evaluated on the CPU and on CUDA at the same
