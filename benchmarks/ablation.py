@@ -6,7 +6,7 @@ Each argument is one variant: `train.*` overrides joined by commas (`-` for the 
 variant runs the preview pipeline up to `extract` in one work directory, so frames, poses and
 normalize are computed once and shared. Rows: training time and speed, held-out PSNR (whole frame
 and over the object's pixels), and the raw mesh's unmasked / masked Chamfer and Noise% (the paper's
-protocol). Writes benchmarks/results/<date>-<host>-ablation[-<mesh>].{json,md}.
+protocol). Writes benchmarks/results/<date>-<host>-ablation-<capture>.{json,md}.
 """
 
 from __future__ import annotations
