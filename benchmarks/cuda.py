@@ -46,17 +46,12 @@ def _alias_uninstalled_packages() -> None:
 
 
 def prepare(source: Path, destination: Path) -> None:
-    from rich.console import Console
-
-    from capture2mesh.engine.pipeline import load_preset
-    from capture2mesh.engine.runner import RunOptions, RunRecord, run_pipeline
+    sys.path.insert(0, str(ROOT / "benchmarks"))  # imported here only: run.py needs trimesh, which the GPU machine lacks
+    from run import _pipeline
 
     with tempfile.TemporaryDirectory() as work:
-        configured = load_preset("full").configure({})
-        record = RunRecord(source=str(source), preset="full", overrides={})
-        outcomes = run_pipeline(configured, Path(work), record, RunOptions(until="normalize", show_progress=False),
-                                Console(quiet=True))
-        normalized = {o.name: o for o in outcomes}["normalize"].folder
+        _, outcomes = _pipeline(source, Path(work), until="normalize", preset="full")
+        normalized = outcomes["normalize"].folder
         transforms = json.loads((normalized / "transforms.json").read_text())
         (destination / "images").mkdir(parents=True, exist_ok=True)
         for frame in transforms["frames"]:

@@ -46,9 +46,9 @@ def _commit() -> str:
         return "unknown"
 
 
-def _pipeline(source: Path, work: Path, until: str | None = "normalize") -> tuple[float, dict]:
-    configured = load_preset("preview").configure({})
-    record = RunRecord(source=str(source), preset="preview", overrides={})
+def _pipeline(source: Path, work: Path, until: str | None = "normalize", preset: str = "preview") -> tuple[float, dict]:
+    configured = load_preset(preset).configure({})
+    record = RunRecord(source=str(source), preset=preset, overrides={})
     start = time.perf_counter()
     outcomes = run_pipeline(configured, work, record, RunOptions(until=until, show_progress=False),
                             Console(quiet=True))

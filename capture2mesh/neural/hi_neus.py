@@ -100,11 +100,9 @@ def nearest(a: torch.Tensor, b: torch.Tensor, chunk: int = 4096) -> torch.Tensor
 
 
 def beyond_margin(squared: torch.Tensor, margin: float) -> torch.Tensor:
-    """Squared distances with the first `margin` of each distance taken off (a hinge; 0 keeps them):
+    """Distances (from squared ones) with the first `margin` taken off, a hinge (0 keeps them):
     within a buffer cell of the pseudo-surface, where x_t is only a jittered guess, nothing pulls."""
-    if margin <= 0:
-        return squared
-    return (torch.sqrt(squared + 1e-12) - margin).clamp_min(0.0) ** 2
+    return (torch.sqrt(squared + 1e-12) - margin).clamp_min(0.0)
 
 
 def geometric_loss(field: SDFField, queries: torch.Tensor, sdf: torch.Tensor, gradients: torch.Tensor,
@@ -114,16 +112,15 @@ def geometric_loss(field: SDFField, queries: torch.Tensor, sdf: torch.Tensor, gr
     pulled = pull(queries, sdf, gradients, config.detach_pull_gradient)
     to_targets = nearest(pulled, targets)
     margin = config.margin * 2.0 / resolution  # cells → unit-cube lengths
-    loss_cd = 0.5 * (beyond_margin(to_targets, margin).mean()
-                     + beyond_margin(nearest(targets, pulled), margin).mean())  # eq. 7, squared distances
+    loss_cd = 0.5 * ((beyond_margin(to_targets, margin) ** 2).mean()
+                     + (beyond_margin(nearest(targets, pulled), margin) ** 2).mean())  # eq. 7, squared distances
     index, inside = cell_index(pulled, resolution)
     keep = inside & state.valid[index]  # x_q': inside the cube, in cells some ray sample reached
     if keep.any():
         kept = pulled[keep]
         loss_surf = field.sdf(kept).abs().mean()  # eq. 9: surface points should have f = 0
         buffered = state.sdf[index[keep]].abs()  # eq. 8: |f(x_q')| read from the buffer
-        distance = (torch.sqrt(to_targets[keep] + 1e-12) - margin).clamp_min(0.0)  # the same hinge as L_cd
-        loss_global = (buffered - distance).abs().mean()
+        loss_global = (buffered - beyond_margin(to_targets[keep], margin)).abs().mean()
     else:
         loss_surf = loss_global = pulled.new_tensor(0.0)
     loss = loss_cd + config.w_surf * loss_surf + config.w_global * loss_global
