@@ -119,13 +119,14 @@ class SDFField(nn.Module):
 
 
 class ColorField(nn.Module):
-    """g(x, d, n, feature) → linear RGB in [0, 1] (IDR/NeuS colour network, small for speed)."""
+    """g(x, d, n, feature) → linear RGB in [0, 1] (IDR/NeuS colour network, small for speed; ReLU as
+    NeuS's: no derivative of it in x is ever taken, so softplus would only cost exp and log)."""
 
     def __init__(self, config: FieldConfig):
         super().__init__()
         self.view_encoding = FrequencyEncoding(config.view_frequencies)
         inputs = 3 + self.view_encoding.output_dim + 3 + config.geo_features
-        self.net = mlp(inputs, config.hidden, config.color_layers, 3)
+        self.net = mlp(inputs, config.hidden, config.color_layers, 3, "relu")
 
     def forward(self, x, directions, normals, features) -> torch.Tensor:
         return torch.sigmoid(self.net(torch.cat([x, self.view_encoding(directions), normals, features], -1)))
@@ -143,14 +144,14 @@ class Variance(nn.Module):
 
 
 class BackgroundField(nn.Module):
-    """NeRF++ outside the unit sphere: a point x is encoded as (x/|x|, 1/|x|); → density, colour."""
+    """NeRF++ outside the unit sphere: a point x is encoded as (x/|x|, 1/|x|); → density, colour (ReLU MLP)."""
 
     def __init__(self, config: FieldConfig):
         super().__init__()
         self.position_encoding = FrequencyEncoding(6)
         self.view_encoding = FrequencyEncoding(config.view_frequencies)
         inputs = 4 + (self.position_encoding.output_dim - 3) + self.view_encoding.output_dim
-        self.net = mlp(inputs, config.background_hidden, 2, 4)
+        self.net = mlp(inputs, config.background_hidden, 2, 4, "relu")
 
     def forward(self, x: torch.Tensor, directions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         radius = x.norm(dim=-1, keepdim=True).clamp_min(1.0)

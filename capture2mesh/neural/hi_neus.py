@@ -62,17 +62,29 @@ def contrast(weights: torch.Tensor, valid: torch.Tensor, delta: float) -> torch.
     return torch.where(valid, (weights + delta * (weights - mean)).clamp_min(0.0), torch.zeros_like(weights))
 
 
-def resample_targets(state: BufferState, resolution: int, count: int, delta: float,
-                     generator: torch.Generator | None) -> torch.Tensor | None:
-    """x_t ~ P(x | w_{t−1}): cells drawn by contrasted weight, a uniform point inside each."""
-    weights = contrast(state.weights, state.valid, delta)
-    if weights.sum() <= 0:
-        return None
-    cells = torch.multinomial(weights, count, replacement=True, generator=generator)
-    r = resolution
-    ijk = torch.stack([cells % r, (cells // r) % r, cells // (r * r)], -1).float()
-    jitter = torch.rand(count, 3, device=weights.device, generator=generator)
-    return (ijk + jitter) / r * 2 - 1
+class TargetSampler:
+    """x_t ~ P(x | w_{t−1}): cells drawn by contrasted weight, a uniform point inside each. The
+    buffer changes once per refresh, so its cumulative distribution is built once, not per step."""
+
+    def __init__(self, state: BufferState, resolution: int, delta: float):
+        self.resolution = resolution
+        self.cdf = contrast(state.weights, state.valid, delta).double().cumsum(0)
+
+    @property
+    def empty(self) -> bool:
+        return bool(self.cdf[-1] <= 0)
+
+    def draw(self, count: int, generator: torch.Generator | None) -> torch.Tensor | None:
+        """`count` targets in [−1, 1]³, or None while no cell carries weight."""
+        if self.empty:
+            return None
+        device = self.cdf.device
+        u = torch.rand(count, device=device, generator=generator, dtype=torch.float64) * self.cdf[-1]
+        cells = torch.searchsorted(self.cdf, u, right=True).clamp_max(len(self.cdf) - 1)
+        r = self.resolution
+        ijk = torch.stack([cells % r, (cells // r) % r, cells // (r * r)], -1).float()
+        jitter = torch.rand(count, 3, device=device, generator=generator)
+        return (ijk + jitter) / r * 2 - 1
 
 
 def pick_queries(weights: torch.Tensor, config: HiNeusConfig, generator: torch.Generator | None) -> torch.Tensor:
@@ -93,9 +105,9 @@ def pull(points: torch.Tensor, sdf: torch.Tensor, gradients: torch.Tensor, detac
 def nearest(a: torch.Tensor, b: torch.Tensor, chunk: int = 4096) -> torch.Tensor:
     """For each point of a, the squared distance to its nearest point of b (chunked). The match is
     found without gradients; the distance to it is then differentiable in both (cdist's own
-    backward is slow on the CPU)."""
+    backward is slow on the CPU). A row-wise min: on the CPU, min over rows was 10× slower."""
     with torch.no_grad():
-        match = torch.cat([torch.cdist(part, b).argmin(dim=1) for part in a.split(chunk)])
+        match = torch.cat([torch.cdist(part, b).min(dim=1).indices for part in a.split(chunk)])
     return ((a - b[match]) ** 2).sum(-1)
 
 
@@ -110,15 +122,16 @@ def geometric_loss(field: SDFField, queries: torch.Tensor, sdf: torch.Tensor, gr
                    config: HiNeusConfig) -> tuple[torch.Tensor, dict[str, float]]:
     """L_geo (eq. 10) for pulled points of `queries` against the resampled targets."""
     pulled = pull(queries, sdf, gradients, config.detach_pull_gradient)
-    to_targets = nearest(pulled, targets)
+    to_targets, to_pulled = nearest(pulled, targets), nearest(targets, pulled)
     margin = config.margin * 2.0 / resolution  # cells → unit-cube lengths
     loss_cd = 0.5 * ((beyond_margin(to_targets, margin) ** 2).mean()
-                     + (beyond_margin(nearest(targets, pulled), margin) ** 2).mean())  # eq. 7, squared distances
+                     + (beyond_margin(to_pulled, margin) ** 2).mean())  # eq. 7, squared distances
     index, inside = cell_index(pulled, resolution)
     keep = inside & state.valid[index]  # x_q': inside the cube, in cells some ray sample reached
     if keep.any():
         kept = pulled[keep]
-        loss_surf = field.sdf(kept).abs().mean()  # eq. 9: surface points should have f = 0
+        # eq. 9: surface points should have f = 0 (one more SDF evaluation, skipped at weight 0)
+        loss_surf = field.sdf(kept).abs().mean() if config.w_surf else pulled.new_tensor(0.0)
         buffered = state.sdf[index[keep]].abs()  # eq. 8: |f(x_q')| read from the buffer
         loss_global = (buffered - beyond_margin(to_targets[keep], margin)).abs().mean()
     else:

@@ -83,6 +83,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
     generator = torch.Generator(device).manual_seed(config.seed + start)
     buffer = hi_neus.GridBuffer(config.hi_neus.resolution, device)
     previous: hi_neus.BufferState | None = None
+    sampler: hi_neus.TargetSampler | None = None
     history: list[dict] = []
     log_path = resume_dir / "train_log.jsonl"
     samples_per_ray = config.render.coarse_samples + config.render.fine_samples
@@ -109,9 +110,8 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
 
         if config.hi_neus.enabled:
             buffer.record(out.points.detach(), out.weights.detach(), out.sdf.detach())
-            if previous is not None and step >= config.hi_neus.start_step:
-                targets = hi_neus.resample_targets(previous, config.hi_neus.resolution, config.hi_neus.points,
-                                                   config.hi_neus.contrast, generator)
+            if sampler is not None and step >= config.hi_neus.start_step:
+                targets = sampler.draw(config.hi_neus.points, generator)
                 if targets is not None:
                     pick = hi_neus.pick_queries(out.weights.detach().reshape(-1), config.hi_neus, generator)
                     loss_geo, geo_terms = hi_neus.geometric_loss(
@@ -122,6 +122,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
                     terms.update({f"geo_{k}": v for k, v in geo_terms.items()})
             if (step + 1) % config.hi_neus.refresh_every == 0:
                 previous = buffer.refresh()
+                sampler = hi_neus.TargetSampler(previous, config.hi_neus.resolution, config.hi_neus.contrast)
 
         optimizer.zero_grad(set_to_none=True)
         loss.backward()

@@ -67,8 +67,10 @@ def test_contrast_and_resampling_follow_the_weights():
     assert torch.allclose(sharpened, torch.tensor([0.0, 0.5, 1.3, 0.0]))
     state = hi_neus.BufferState(torch.zeros(8), torch.zeros(8), torch.ones(8, dtype=torch.bool))
     state.weights[7] = 1.0  # only the (+, +, +) cell of a 2³ grid carries weight
-    targets = hi_neus.resample_targets(state, 2, 500, 1.0, torch.Generator().manual_seed(0))
+    targets = hi_neus.TargetSampler(state, 2, 1.0).draw(500, torch.Generator().manual_seed(0))
     assert (targets > 0).all() and (targets < 1).all()
+    nothing = hi_neus.BufferState(torch.zeros(8), torch.zeros(8), torch.ones(8, dtype=torch.bool))
+    assert hi_neus.TargetSampler(nothing, 2, 1.0).draw(10, None) is None
 
 
 def test_pulling_an_exact_sdf_lands_on_the_surface_and_the_loss_sees_it():
@@ -121,3 +123,11 @@ def test_the_margin_leaves_points_near_the_pseudo_surface_to_the_photometric_los
     assert terms["cd"] == 0.0 < unhinged.item()
     assert terms["global"] == 0.0  # the buffer says |f| = 0 there, and within the margin d counts as 0 too
     assert far.item() > 0.5 * (2 * cell) ** 2  # beyond the margin, the distance left still counts
+
+
+def test_nearest_matches_brute_force_across_chunks():
+    generator = torch.Generator().manual_seed(0)
+    a, b = torch.rand(37, 3, generator=generator), torch.rand(23, 3, generator=generator)
+    squared = ((a[:, None] - b[None]) ** 2).sum(-1)
+    torch.testing.assert_close(hi_neus.nearest(a, b, chunk=8), squared.min(1).values)  # five chunks of a
+    torch.testing.assert_close(hi_neus.nearest(b, a, chunk=8), squared.min(0).values)

@@ -2,12 +2,18 @@
  * dense-indexed where a level fits its table and hashed above (instant-ngp's spatial hash).
  *
  * Same arithmetic as the PyTorch path in encodings.py (tests check they agree). Only the table
- * gets gradients: callers take spatial derivatives by finite differences, so no derivative with
- * respect to the position (and no double backward) is ever needed.
+ * gets gradients (the Jacobian in x is its own output, linear in the table): no derivative with
+ * respect to the position and no double backward is ever needed.
  *
  *   x       N×3, each coordinate in [0, 1)
  *   table   T×F features, level l occupying rows [offset[l], offset[l] + size[l])
  *   out     N×(L·F), level-major: out[i, l·F + f]
+ *
+ * Speed: the corner indices are the cost (the arithmetic per corner is a few multiply-adds), so
+ * they are built from per-axis terms (8 adds or XORs, not 8 hashes), and a hashed level whose size
+ * is a power of two (always, for GridConfig's tables) wraps with a mask instead of a 64-bit modulo.
+ * The low 32 bits of the hash only depend on the low 32 bits of its terms, so uint32 arithmetic
+ * gives the PyTorch path's int64 result under a mask below 2^32.
  */
 #include <math.h>
 #include <omp.h>
@@ -20,31 +26,49 @@
 typedef struct {
     int64_t index[8];
     float weight[8];
-    float slope[8][3]; /* d weight / d position, per grid-unit coordinate (x, y, z in [0, 1)) */
+    float frac[3];
 } Corners;
 
+/* Corner k = (k>>2 & 1, k>>1 & 1, k & 1) in (x, y, z), as corners in encodings.py. */
 static inline void corners_of(const float *p, int resolution, int64_t size, int64_t offset, int dense,
                               Corners *c) {
     float px = p[0] * resolution, py = p[1] * resolution, pz = p[2] * resolution;
     float fx0 = floorf(px), fy0 = floorf(py), fz0 = floorf(pz);
     int64_t bx = (int64_t)fx0, by = (int64_t)fy0, bz = (int64_t)fz0;
     float fx = px - fx0, fy = py - fy0, fz = pz - fz0;
-    int64_t side = (int64_t)resolution + 1;
-    for (int k = 0; k < 8; k++) {
-        int64_t cx = bx + ((k >> 2) & 1), cy = by + ((k >> 1) & 1), cz = bz + (k & 1);
-        uint64_t index;
-        if (dense) {
-            index = (uint64_t)(cx + side * (cy + side * cz));
-        } else {
-            index = ((uint64_t)cx) ^ ((uint64_t)cy * PRIME_Y) ^ ((uint64_t)cz * PRIME_Z);
+    c->frac[0] = fx, c->frac[1] = fy, c->frac[2] = fz;
+    if (dense) { /* x ∈ [0, 1) keeps every corner inside the (r + 1)³ rows: no wrap */
+        int64_t side = (int64_t)resolution + 1;
+        int64_t base = offset + bx + side * (by + side * bz);
+        int64_t ty = side, tz = side * side;
+        for (int k = 0; k < 8; k++)
+            c->index[k] = base + ((k >> 2) & 1) + ((k >> 1) & 1) * ty + (k & 1) * tz;
+    } else if ((size & (size - 1)) == 0) {
+        uint32_t mask = (uint32_t)(size - 1);
+        uint32_t hx[2] = {(uint32_t)bx, (uint32_t)bx + 1u};
+        uint32_t hy[2] = {(uint32_t)by * PRIME_Y, ((uint32_t)by + 1u) * PRIME_Y};
+        uint32_t hz[2] = {(uint32_t)bz * PRIME_Z, ((uint32_t)bz + 1u) * PRIME_Z};
+        for (int k = 0; k < 8; k++)
+            c->index[k] = offset + (int64_t)((hx[(k >> 2) & 1] ^ hy[(k >> 1) & 1] ^ hz[k & 1]) & mask);
+    } else {
+        for (int k = 0; k < 8; k++) {
+            uint64_t cx = (uint64_t)(bx + ((k >> 2) & 1)), cy = (uint64_t)(by + ((k >> 1) & 1)), cz = (uint64_t)(bz + (k & 1));
+            c->index[k] = offset + (int64_t)((cx ^ (cy * PRIME_Y) ^ (cz * PRIME_Z)) % (uint64_t)size);
         }
-        c->index[k] = offset + (int64_t)(index % (uint64_t)size);
-        float wx = (k >> 2) & 1 ? fx : 1.0f - fx, wy = (k >> 1) & 1 ? fy : 1.0f - fy, wz = k & 1 ? fz : 1.0f - fz;
-        c->weight[k] = wx * wy * wz;
-        float r = (float)resolution; /* d frac / d position */
-        c->slope[k][0] = ((k >> 2) & 1 ? r : -r) * wy * wz;
-        c->slope[k][1] = ((k >> 1) & 1 ? r : -r) * wx * wz;
-        c->slope[k][2] = (k & 1 ? r : -r) * wx * wy;
+    }
+    float wx[2] = {1.0f - fx, fx}, wy[2] = {1.0f - fy, fy}, wz[2] = {1.0f - fz, fz};
+    for (int k = 0; k < 8; k++) c->weight[k] = wx[(k >> 2) & 1] * wy[(k >> 1) & 1] * wz[k & 1];
+}
+
+/* d weight_k / d position (per unit of x in [0, 1)): the trilinear weight's partial derivatives. */
+static inline void slopes_of(const Corners *c, int resolution, float slope[8][3]) {
+    float fx = c->frac[0], fy = c->frac[1], fz = c->frac[2], r = (float)resolution;
+    float wx[2] = {1.0f - fx, fx}, wy[2] = {1.0f - fy, fy}, wz[2] = {1.0f - fz, fz}, sign[2] = {-r, r};
+    for (int k = 0; k < 8; k++) {
+        int a = (k >> 2) & 1, b = (k >> 1) & 1, d = k & 1;
+        slope[k][0] = sign[a] * wy[b] * wz[d];
+        slope[k][1] = sign[b] * wx[a] * wz[d];
+        slope[k][2] = sign[d] * wx[a] * wy[b];
     }
 }
 
@@ -56,8 +80,18 @@ void grid_forward(const float *x, int64_t n, const float *table, int features, i
         Corners c;
         for (int l = 0; l < levels; l++) {
             float *o = out + (i * levels + l) * features;
-            memset(o, 0, sizeof(float) * features);
             corners_of(x + 3 * i, resolution[l], size[l], offset[l], dense[l], &c);
+            if (features == 2) {
+                float a = 0.0f, b = 0.0f;
+                for (int k = 0; k < 8; k++) {
+                    const float *row = table + c.index[k] * 2;
+                    a += c.weight[k] * row[0];
+                    b += c.weight[k] * row[1];
+                }
+                o[0] = a, o[1] = b;
+                continue;
+            }
+            memset(o, 0, sizeof(float) * features);
             for (int k = 0; k < 8; k++) {
                 const float *row = table + c.index[k] * features;
                 for (int f = 0; f < features; f++) o[f] += c.weight[k] * row[f];
@@ -97,14 +131,16 @@ void grid_jacobian(const float *x, int64_t n, const float *table, int features, 
 #pragma omp parallel for schedule(static) num_threads(threads)
     for (int64_t i = 0; i < n; i++) {
         Corners c;
+        float slope[8][3];
         for (int l = 0; l < levels; l++) {
             float *j = jacobian + (i * levels + l) * features * 3;
             memset(j, 0, sizeof(float) * features * 3);
             corners_of(x + 3 * i, resolution[l], size[l], offset[l], dense[l], &c);
+            slopes_of(&c, resolution[l], slope);
             for (int k = 0; k < 8; k++) {
                 const float *row = table + c.index[k] * features;
                 for (int f = 0; f < features; f++)
-                    for (int d = 0; d < 3; d++) j[f * 3 + d] += c.slope[k][d] * row[f];
+                    for (int d = 0; d < 3; d++) j[f * 3 + d] += slope[k][d] * row[f];
             }
         }
     }
@@ -120,13 +156,15 @@ void grid_jacobian_backward(const float *x, int64_t n, const float *grad_jacobia
 #pragma omp for schedule(static)
         for (int64_t i = 0; i < n; i++) {
             Corners c;
+            float slope[8][3];
             for (int l = 0; l < levels; l++) {
                 const float *g = grad_jacobian + (i * levels + l) * features * 3;
                 corners_of(x + 3 * i, resolution[l], size[l], offset[l], dense[l], &c);
+                slopes_of(&c, resolution[l], slope);
                 for (int k = 0; k < 8; k++) {
                     float *row = mine + c.index[k] * features;
                     for (int f = 0; f < features; f++)
-                        row[f] += c.slope[k][0] * g[f * 3] + c.slope[k][1] * g[f * 3 + 1] + c.slope[k][2] * g[f * 3 + 2];
+                        row[f] += slope[k][0] * g[f * 3] + slope[k][1] * g[f * 3 + 1] + slope[k][2] * g[f * 3 + 2];
                 }
             }
         }
