@@ -37,29 +37,30 @@ class GridEncoding(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x: (N, 3) in [0, 1) → (N, levels × features)."""
-        encoded = None
-        if self.config.native and x.device.type == "cpu" and not x.requires_grad and x.dtype == torch.float32:
-            kernel = native_grid.load()
-            if kernel is not None:
-                encoded = native_grid.GridFunction.apply(x, self.table, kernel, self._native_meta())
-        encoded = self.torch_forward(x) if encoded is None else encoded
+        if self.serves_natively(x):
+            encoded = native_grid.GridFunction.apply(x, self.table, native_grid.load(), self._native_meta())
+        else:
+            encoded = self.torch_forward(x)
         if self.active_levels < self.config.levels:
-            mask = (torch.arange(self.config.levels, device=x.device) < self.active_levels).repeat_interleave(
-                self.config.features)
-            encoded = encoded * mask.to(encoded.dtype)
+            encoded = encoded * self._active_mask(x.device).to(encoded.dtype)
         return encoded
 
-    def native_jacobian(self, x: torch.Tensor) -> torch.Tensor | None:
-        """d encoding / d x (N × levels·features × 3) from the compiled kernel, differentiable in the
-        table; None where the kernel cannot serve (not on the CPU, or not compiled)."""
-        kernel = native_grid.load() if self.config.native and x.device.type == "cpu" else None
-        if kernel is None or x.requires_grad or x.dtype != torch.float32:
-            return None
-        jacobian = native_grid.GridFunction.apply(x, self.table, kernel, self._native_meta(), True)
+    def serves_natively(self, x: torch.Tensor) -> bool:
+        """Whether the compiled kernel computes this encoding (CPU, float32, x without gradient)."""
+        return (self.config.native and x.device.type == "cpu" and not x.requires_grad and x.dtype == torch.float32
+                and native_grid.load() is not None)
+
+    def native_input_gradient(self, x: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+        """Jᵀ s (N × 3) for the encoding's exact Jacobian J in x, from the compiled kernel (see
+        `serves_natively`; autograd gives it elsewhere): differentiable in the table and in s
+        (N × levels·features)."""
         if self.active_levels < self.config.levels:
-            mask = (torch.arange(self.config.levels) < self.active_levels).repeat_interleave(self.config.features)
-            jacobian = jacobian * mask.to(jacobian.dtype)[None, :, None]
-        return jacobian
+            s = s * self._active_mask(s.device).to(s.dtype)
+        return native_grid.GridInputGradient.apply(x, self.table, s, native_grid.load(), self._native_meta())
+
+    def _active_mask(self, device: torch.device) -> torch.Tensor:
+        return (torch.arange(self.config.levels, device=device) < self.active_levels).repeat_interleave(
+            self.config.features)
 
     @property
     def finest_active_resolution(self) -> int:

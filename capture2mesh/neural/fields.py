@@ -72,12 +72,11 @@ class SDFField(nn.Module):
         return sdf, feature, gradient, None
 
     def _analytic_native(self, x: torch.Tensor, create_graph: bool):
-        """Exact ∇f with the grid's Jacobian from the compiled kernel, by the chain rule:
-        ∇f = ∂MLP/∂x + J_gridᵀ ∂MLP/∂encoding · ½ (grid coordinates are (x + 1)/2) + x/|x|.
+        """Exact ∇f with the grid's share from the compiled kernel, by the chain rule:
+        ∇f = ∂MLP/∂x + ½ J_gridᵀ ∂MLP/∂encoding (grid coordinates are (x + 1)/2) + x/|x|.
         Only the small MLP is differentiated twice; None where the kernel cannot serve."""
         grid_x = ((x + 1) / 2).clamp(0, 1 - 1e-6)
-        jacobian = self.encoding.native_jacobian(grid_x)
-        if jacobian is None:
+        if not self.encoding.serves_natively(grid_x):
             return None
         with torch.enable_grad():
             net_input = torch.cat([x, self.encoding(grid_x)], dim=-1)
@@ -85,8 +84,9 @@ class SDFField(nn.Module):
                 net_input.requires_grad_(True)
             out = self.net(net_input)
             slope = torch.autograd.grad(out[:, 0].sum(), net_input, create_graph=create_graph)[0]
+            grid_share = self.encoding.native_input_gradient(grid_x, slope[:, 3:])
         radial = x / x.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-        gradient = slope[:, :3] + 0.5 * torch.einsum("nkd,nk->nd", jacobian, slope[:, 3:]) + radial
+        gradient = slope[:, :3] + 0.5 * grid_share + radial
         sdf, feature = out[:, 0] + x.norm(dim=-1) - self.config.init_radius, out[:, 1:]
         if not create_graph:
             sdf, feature, gradient = sdf.detach(), feature.detach(), gradient.detach()

@@ -71,7 +71,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
     others = [p for name, p in fields.named_parameters() if not name.startswith("variance")]
     optimizer = torch.optim.Adam([{"params": others, "lr": config.learning_rate},
                                   {"params": variance, "lr": config.variance_learning_rate}],
-                                 betas=(0.9, 0.99), eps=1e-15)
+                                 betas=(0.9, 0.99), eps=1e-15, fused=True)  # one kernel per step, CPU and CUDA
     base_rates = [group["lr"] for group in optimizer.param_groups]
     checkpoint = resume_dir / CHECKPOINT
     start = 0

@@ -100,71 +100,74 @@ void grid_forward(const float *x, int64_t n, const float *table, int features, i
     }
 }
 
-/* grad_table holds `threads` zeroed copies of the table's shape (threads × rows × F): each thread
- * accumulates into its own copy, without atomics; the caller sums them. */
+/* grad_table (rows × F, zeroed) is shared: threads split the levels, whose rows are disjoint, so
+ * no two threads ever add to the same row (no atomics, no per-thread copies to zero and sum). */
 void grid_backward(const float *x, int64_t n, const float *grad_out, int features, int levels,
                    const int32_t *resolution, const int64_t *offset, const int64_t *size, const uint8_t *dense,
-                   float *grad_table, int threads, int64_t rows) {
-#pragma omp parallel num_threads(threads)
-    {
-        float *mine = grad_table + (int64_t)omp_get_thread_num() * rows * features;
-#pragma omp for schedule(static)
+                   float *grad_table, int threads) {
+#pragma omp parallel for schedule(dynamic, 1) num_threads(threads)
+    for (int l = 0; l < levels; l++) {
+        Corners c;
         for (int64_t i = 0; i < n; i++) {
-            Corners c;
-            for (int l = 0; l < levels; l++) {
-                const float *g = grad_out + (i * levels + l) * features;
-                corners_of(x + 3 * i, resolution[l], size[l], offset[l], dense[l], &c);
-                for (int k = 0; k < 8; k++) {
-                    float *row = mine + c.index[k] * features;
-                    for (int f = 0; f < features; f++) row[f] += c.weight[k] * g[f];
-                }
+            const float *g = grad_out + (i * levels + l) * features;
+            corners_of(x + 3 * i, resolution[l], size[l], offset[l], dense[l], &c);
+            for (int k = 0; k < 8; k++) {
+                float *row = grad_table + c.index[k] * features;
+                for (int f = 0; f < features; f++) row[f] += c.weight[k] * g[f];
             }
         }
     }
 }
 
-/* d out[i, l·F + f] / d x[i, d], written as jacobian[(i·L·F + l·F + f)·3 + d]: the encoding is
- * linear in the table, so this is Σ_k slope_k · table[corner_k] (used for analytic ∇f). */
-void grid_jacobian(const float *x, int64_t n, const float *table, int features, int levels,
-                   const int32_t *resolution, const int64_t *offset, const int64_t *size, const uint8_t *dense,
-                   float *jacobian, int threads) {
+/* ∂/∂x of Σ_j s[i, j] out[i, j]: the encoding's Jacobian, transposed, applied to s (N × L·F),
+ * written as grad_x[i·3 + d]. For analytic ∇f, s is ∂MLP/∂encoding. The Jacobian itself (L·F × 3
+ * per point) is never stored: each corner adds its weight's slope times its row's dot with s. */
+void grid_input_gradient(const float *x, int64_t n, const float *table, int features, int levels,
+                         const int32_t *resolution, const int64_t *offset, const int64_t *size,
+                         const uint8_t *dense, const float *s, float *grad_x, int threads) {
 #pragma omp parallel for schedule(static) num_threads(threads)
     for (int64_t i = 0; i < n; i++) {
         Corners c;
-        float slope[8][3];
+        float slope[8][3], g[3] = {0.0f, 0.0f, 0.0f};
         for (int l = 0; l < levels; l++) {
-            float *j = jacobian + (i * levels + l) * features * 3;
-            memset(j, 0, sizeof(float) * features * 3);
+            const float *sl = s + (i * levels + l) * features;
             corners_of(x + 3 * i, resolution[l], size[l], offset[l], dense[l], &c);
             slopes_of(&c, resolution[l], slope);
             for (int k = 0; k < 8; k++) {
                 const float *row = table + c.index[k] * features;
-                for (int f = 0; f < features; f++)
-                    for (int d = 0; d < 3; d++) j[f * 3 + d] += slope[k][d] * row[f];
+                float dot = 0.0f;
+                for (int f = 0; f < features; f++) dot += sl[f] * row[f];
+                for (int d = 0; d < 3; d++) g[d] += slope[k][d] * dot;
             }
         }
+        for (int d = 0; d < 3; d++) grad_x[3 * i + d] = g[d];
     }
 }
 
-/* The table's gradient of Σ grad_jacobian · jacobian, into per-thread copies as grid_backward. */
-void grid_jacobian_backward(const float *x, int64_t n, const float *grad_jacobian, int features, int levels,
-                            const int32_t *resolution, const int64_t *offset, const int64_t *size,
-                            const uint8_t *dense, float *grad_table, int threads, int64_t rows) {
-#pragma omp parallel num_threads(threads)
-    {
-        float *mine = grad_table + (int64_t)omp_get_thread_num() * rows * features;
-#pragma omp for schedule(static)
+/* Backward of grid_input_gradient for an upstream g (N × 3): grad_s = J g (N × L·F, every entry
+ * written) and the table's gradient Σ_k (slope_k · g) s per corner row (shared, split by level as
+ * in grid_backward). */
+void grid_input_gradient_backward(const float *x, int64_t n, const float *table, int features, int levels,
+                                  const int32_t *resolution, const int64_t *offset, const int64_t *size,
+                                  const uint8_t *dense, const float *s, const float *g, float *grad_s,
+                                  float *grad_table, int threads) {
+#pragma omp parallel for schedule(dynamic, 1) num_threads(threads)
+    for (int l = 0; l < levels; l++) {
+        Corners c;
+        float slope[8][3];
         for (int64_t i = 0; i < n; i++) {
-            Corners c;
-            float slope[8][3];
-            for (int l = 0; l < levels; l++) {
-                const float *g = grad_jacobian + (i * levels + l) * features * 3;
-                corners_of(x + 3 * i, resolution[l], size[l], offset[l], dense[l], &c);
-                slopes_of(&c, resolution[l], slope);
-                for (int k = 0; k < 8; k++) {
-                    float *row = mine + c.index[k] * features;
-                    for (int f = 0; f < features; f++)
-                        row[f] += slope[k][0] * g[f * 3] + slope[k][1] * g[f * 3 + 1] + slope[k][2] * g[f * 3 + 2];
+            const float *gi = g + 3 * i, *sl = s + (i * levels + l) * features;
+            float *gs = grad_s + (i * levels + l) * features;
+            memset(gs, 0, sizeof(float) * features);
+            corners_of(x + 3 * i, resolution[l], size[l], offset[l], dense[l], &c);
+            slopes_of(&c, resolution[l], slope);
+            for (int k = 0; k < 8; k++) {
+                float along = slope[k][0] * gi[0] + slope[k][1] * gi[1] + slope[k][2] * gi[2];
+                const float *row = table + c.index[k] * features;
+                float *grad_row = grad_table + c.index[k] * features;
+                for (int f = 0; f < features; f++) {
+                    gs[f] += along * row[f];
+                    grad_row[f] += along * sl[f];
                 }
             }
         }

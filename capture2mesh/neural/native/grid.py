@@ -68,13 +68,16 @@ def _pointer(tensor: torch.Tensor) -> ctypes.c_void_p:
 class GridKernel:
     def __init__(self, library: ctypes.CDLL):
         self._library = library
-        arguments = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_void_p, ctypes.c_int, ctypes.c_int,
-                     ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
-        for name in ("grid_forward", "grid_jacobian"):
+        pointer, size, count = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
+        layout = [pointer, size, pointer, count, count, pointer, pointer, pointer, pointer]  # x, n, table, F, L, levels
+        signatures = {
+            "grid_forward": layout + [pointer, count],
+            "grid_backward": layout + [pointer, count],
+            "grid_input_gradient": layout + [pointer, pointer, count],
+            "grid_input_gradient_backward": layout + [pointer, pointer, pointer, pointer, count],
+        }
+        for name, arguments in signatures.items():
             getattr(library, name).argtypes = arguments
-        for name in ("grid_backward", "grid_jacobian_backward"):
-            getattr(library, name).argtypes = arguments + [ctypes.c_int64]
-        for name in ("grid_forward", "grid_jacobian", "grid_backward", "grid_jacobian_backward"):
             getattr(library, name).restype = None
 
     @staticmethod
@@ -82,22 +85,35 @@ class GridKernel:
         return (meta.features, meta.levels, _pointer(meta.resolution), _pointer(meta.offset),
                 _pointer(meta.size), _pointer(meta.dense))
 
-    def forward(self, x: torch.Tensor, table: torch.Tensor, meta: "GridMeta", jacobian: bool = False) -> torch.Tensor:
-        """The encoding (N × L·F) or, with `jacobian`, its derivative in x (N × L·F × 3)."""
-        shape = (len(x), meta.levels * meta.features) + ((3,) if jacobian else ())
-        out = torch.empty(shape, dtype=torch.float32)
-        kernel = self._library.grid_jacobian if jacobian else self._library.grid_forward
-        kernel(_pointer(x), len(x), _pointer(table), *self._layout(meta), _pointer(out), torch.get_num_threads())
+    def forward(self, x: torch.Tensor, table: torch.Tensor, meta: "GridMeta") -> torch.Tensor:
+        """The encoding, N × L·F."""
+        out = torch.empty((len(x), meta.levels * meta.features), dtype=torch.float32)
+        self._library.grid_forward(_pointer(x), len(x), _pointer(table), *self._layout(meta), _pointer(out),
+                                   torch.get_num_threads())
         return out
 
-    def backward(self, x: torch.Tensor, grad_out: torch.Tensor, meta: "GridMeta", rows: int,
-                 jacobian: bool = False) -> torch.Tensor:
-        """The table's gradient, given the gradient of the encoding (or of its Jacobian)."""
-        threads = max(1, min(torch.get_num_threads(), len(x) // 4096 + 1))
-        per_thread = torch.zeros(threads, rows, meta.features, dtype=torch.float32)
-        kernel = self._library.grid_jacobian_backward if jacobian else self._library.grid_backward
-        kernel(_pointer(x), len(x), _pointer(grad_out), *self._layout(meta), _pointer(per_thread), threads, rows)
-        return per_thread.sum(0) if threads > 1 else per_thread[0]
+    def backward(self, x: torch.Tensor, grad_out: torch.Tensor, meta: "GridMeta", rows: int) -> torch.Tensor:
+        """The table's gradient, given the gradient of the encoding."""
+        grad_table = torch.zeros(rows, meta.features, dtype=torch.float32)
+        self._library.grid_backward(_pointer(x), len(x), _pointer(grad_out), *self._layout(meta),
+                                    _pointer(grad_table), torch.get_num_threads())
+        return grad_table
+
+    def input_gradient(self, x: torch.Tensor, table: torch.Tensor, meta: "GridMeta", s: torch.Tensor) -> torch.Tensor:
+        """Jᵀ s (N × 3), J the encoding's Jacobian in x."""
+        out = torch.empty((len(x), 3), dtype=torch.float32)
+        self._library.grid_input_gradient(_pointer(x), len(x), _pointer(table), *self._layout(meta), _pointer(s),
+                                          _pointer(out), torch.get_num_threads())
+        return out
+
+    def input_gradient_backward(self, x: torch.Tensor, table: torch.Tensor, meta: "GridMeta", s: torch.Tensor,
+                                grad: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Gradients of Σ grad · Jᵀ s in the table and in s (= J grad)."""
+        grad_table, grad_s = torch.zeros_like(table), torch.empty_like(s)
+        self._library.grid_input_gradient_backward(
+            _pointer(x), len(x), _pointer(table), *self._layout(meta), _pointer(s), _pointer(grad),
+            _pointer(grad_s), _pointer(grad_table), torch.get_num_threads())
+        return grad_table, grad_s
 
 
 class GridMeta:
@@ -112,19 +128,37 @@ class GridMeta:
 
 
 class GridFunction(torch.autograd.Function):
-    """encoding(x; table), or with `jacobian` its derivative in x: both linear in the table and
-    differentiable in it only (x must not require grad)."""
+    """encoding(x; table), differentiable in the table only (x must not require grad)."""
 
     @staticmethod
-    def forward(ctx, x: torch.Tensor, table: torch.Tensor, kernel: GridKernel, meta: GridMeta,
-                jacobian: bool = False) -> torch.Tensor:
+    def forward(ctx, x: torch.Tensor, table: torch.Tensor, kernel: GridKernel, meta: GridMeta) -> torch.Tensor:
         x, table = x.detach().contiguous().float(), table.detach().contiguous()
         ctx.save_for_backward(x)
-        ctx.kernel, ctx.meta, ctx.rows, ctx.jacobian = kernel, meta, len(table), jacobian
-        return kernel.forward(x, table, meta, jacobian)
+        ctx.kernel, ctx.meta, ctx.rows = kernel, meta, len(table)
+        return kernel.forward(x, table, meta)
 
     @staticmethod
+    @torch.autograd.function.once_differentiable
     def backward(ctx, grad_out: torch.Tensor):
         (x,) = ctx.saved_tensors
-        grad_table = ctx.kernel.backward(x, grad_out.contiguous().float(), ctx.meta, ctx.rows, ctx.jacobian)
-        return None, grad_table, None, None, None
+        return None, ctx.kernel.backward(x, grad_out.contiguous().float(), ctx.meta, ctx.rows), None, None
+
+
+class GridInputGradient(torch.autograd.Function):
+    """Jᵀ s for the encoding's Jacobian J in x (N × 3): differentiable in the table and in s, not
+    in x. With s = ∂MLP/∂encoding this is the grid's share of ∇f, without storing J."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, table: torch.Tensor, s: torch.Tensor, kernel: GridKernel,
+                meta: GridMeta) -> torch.Tensor:
+        x, table, s = x.detach().contiguous().float(), table.detach().contiguous(), s.detach().contiguous().float()
+        ctx.save_for_backward(x, table, s)
+        ctx.kernel, ctx.meta = kernel, meta
+        return kernel.input_gradient(x, table, meta, s)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad: torch.Tensor):
+        x, table, s = ctx.saved_tensors
+        grad_table, grad_s = ctx.kernel.input_gradient_backward(x, table, ctx.meta, s, grad.contiguous().float())
+        return None, grad_table, grad_s, None, None
