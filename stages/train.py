@@ -22,6 +22,9 @@ class TrainParams:
     gradient: Literal["numerical", "analytic"] = setting(
         "numerical", "∇f by finite differences on 4 taps (fast compiled grid on the CPU) or by autograd (double backward).")
     activation: Literal["relu", "softplus"] = setting("relu", "SDF-network activation (softplus for analytic gradients).")
+    color_precision: Literal["auto", "float32", "bfloat16"] = setting(
+        "auto", "Colour-network matmuls in bfloat16 (float32 accumulation): auto uses it where the hardware runs bfloat16 "
+                "natively (AMX / AVX-512 BF16 CPUs, GPUs that support it).")
     steps: int = setting(1600, "Optimization steps (≈ 4 min on 2 CPU cores at the preview sizes).")
     rays_per_step: int = setting(512, "Rays per step, drawn across all training views.")
     learning_rate: float = setting(0.01, "Adam learning rate (warm-up, then cosine decay).")
@@ -57,12 +60,17 @@ class TrainParams:
     threads: int = runtime(0, "CPU threads for torch (0 = all cores).")
 
 
-def train_config(params: TrainParams) -> TrainConfig:
+def train_config(params: TrainParams, native_bfloat16: bool = False) -> TrainConfig:
+    """The library config of these stage parameters; `auto` precision resolves to bfloat16 only
+    where the device runs it natively (`native_bfloat16`)."""
     base = TrainConfig()
+    precision = params.color_precision if params.color_precision != "auto" else (
+        "bfloat16" if native_bfloat16 else "float32")
     return replace(
         base, steps=params.steps, rays_per_step=params.rays_per_step, learning_rate=params.learning_rate,
         w_eikonal=params.w_eikonal, seed=params.seed, image_max_side=params.image_max_side,
-        model=FieldConfig(backbone=params.backbone, gradient=params.gradient, activation=params.activation, grid=GridConfig(
+        model=FieldConfig(backbone=params.backbone, gradient=params.gradient, activation=params.activation,
+                          color_precision=precision, grid=GridConfig(
             levels=params.grid_levels, log2_table=params.grid_log2_table,
             max_resolution=params.grid_max_resolution)),
         render=RenderConfig(coarse_samples=params.coarse_samples, fine_samples=params.fine_samples,
@@ -88,13 +96,13 @@ class TrainStage(Stage):
     def run(self, ctx: StageContext, params: TrainParams) -> dict[str, Any]:
         import torch
 
-        from capture2mesh.neural.device import flush_denormals, resolve_device
+        from capture2mesh.neural.device import flush_denormals, native_bfloat16, resolve_device
         from capture2mesh.neural.train import config_dict, train
 
         if params.threads:
             torch.set_num_threads(params.threads)
         device = resolve_device(params.device)
-        config = train_config(params)
+        config = train_config(params, native_bfloat16(device))
         assert ctx.resume_dir is not None
         ctx.resume_dir.mkdir(parents=True, exist_ok=True)  # checkpoints: a killed run resumes here
         samples_per_step = params.rays_per_step * (params.coarse_samples + params.fine_samples)
@@ -119,7 +127,7 @@ class TrainStage(Stage):
             shutil.copytree(previews, ctx.output("previews"))
         else:
             ctx.output("previews/x").parent.mkdir(exist_ok=True)
-        return {"device": device.type, "steps": result.steps, "seconds": result.seconds,
+        return {"device": device.type, "color_precision": config.model.color_precision, "steps": result.steps, "seconds": result.seconds,
                 "samples_per_second": result.samples_per_second, "psnr_holdout": result.psnr_holdout,
                 "holdout_views": result.holdout_views, "inv_s": round(result.inv_s, 2),
                 "final_losses": result.losses, "resumed_from_step": result.resumed_from}

@@ -34,6 +34,10 @@ class FieldConfig:
     """Positional-encoding frequencies of the neus backbone (NeuS: 6)."""
     view_frequencies: int = 4
     background_hidden: int = 64
+    color_precision: Literal["float32", "bfloat16"] = "float32"
+    """The colour network's matmuls in bfloat16 (autocast; float32 accumulation and output). Safe
+    there: it outputs colours, no SDF value or derivative goes through it. Twice as fast on CPUs
+    with AMX / AVX-512 BF16 and on recent GPUs; slow where bfloat16 is emulated."""
     grid: GridConfig = field(default_factory=GridConfig)
     gradient: Literal["analytic", "numerical"] = "analytic"
     """∇f by autograd (double backward for the eikonal term) or by finite differences on four

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+from pathlib import Path
 from typing import Iterator
 
 import torch
@@ -25,3 +26,15 @@ def flush_denormals(device: torch.device) -> Iterator[None]:
     finally:
         if enabled:
             torch.set_flush_denormal(False)
+
+
+def native_bfloat16(device: torch.device) -> bool:
+    """Whether bfloat16 matmuls run natively here, not emulated: GPUs that support it, CPUs with
+    AMX or AVX-512 BF16 (read from /proc/cpuinfo; False where it cannot be read)."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    try:
+        flags = set(Path("/proc/cpuinfo").read_text().split())
+    except OSError:
+        return False
+    return bool(flags & {"amx_bf16", "avx512_bf16"})

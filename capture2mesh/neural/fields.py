@@ -127,9 +127,13 @@ class ColorField(nn.Module):
         self.view_encoding = FrequencyEncoding(config.view_frequencies)
         inputs = 3 + self.view_encoding.output_dim + 3 + config.geo_features
         self.net = mlp(inputs, config.hidden, config.color_layers, 3, "relu")
+        self.bfloat16 = config.color_precision == "bfloat16"
 
     def forward(self, x, directions, normals, features) -> torch.Tensor:
-        return torch.sigmoid(self.net(torch.cat([x, self.view_encoding(directions), normals, features], -1)))
+        inputs = torch.cat([x, self.view_encoding(directions), normals, features], -1)
+        with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=self.bfloat16):
+            logits = self.net(inputs)
+        return torch.sigmoid(logits.float())
 
 
 class Variance(nn.Module):
