@@ -111,10 +111,12 @@ def full_preset_training(capture: Path, minutes: float, device: torch.device, pr
     from capture2mesh.pipelines.full import PIPELINE
     from capture2mesh.stages.train import TrainParams, train_config
 
+    from capture2mesh.neural.device import native_bfloat16
     from capture2mesh.neural.train import train
 
     preset = next(step.params for step in PIPELINE.steps if step.stage.name == "train")
-    config = replace(train_config(replace(TrainParams(), **preset)), preview_every=0, checkpoint_every=10**6)
+    config = replace(train_config(replace(TrainParams(), **preset), native_bfloat16(device)), preview_every=0,
+                     checkpoint_every=10**6)
     with tempfile.TemporaryDirectory() as folder:  # the rate at this preset, from 40 steps
         _, probe = train(capture, Path(folder), replace(config, steps=probe_steps, holdout_every=0), device)
     budget_steps = int(probe_steps / max(probe.seconds, 1e-6) * minutes * 60)

@@ -19,8 +19,9 @@ class TrainParams:
     backbone: Literal["ngp", "neus", "neuralangelo"] = setting(
         "ngp", "ngp: grid encoding + small MLPs; neus: NeuS's 8×256 MLP; neuralangelo: the grid, numerical "
                "gradients, curvature loss, levels coarse to fine.")
-    gradient: Literal["numerical", "analytic"] = setting(
-        "numerical", "∇f by finite differences on 4 taps (fast compiled grid on the CPU) or by autograd (double backward).")
+    gradient: Literal["analytic", "numerical"] = setting(
+        "analytic", "∇f exact by the chain rule (on the CPU the compiled grid kernel gives the grid's share; only the small "
+                    "MLP is differentiated twice) or by finite differences on 4 taps (the MLP runs on each: 1.3× slower).")
     activation: Literal["relu", "softplus"] = setting("relu", "SDF-network activation (softplus for analytic gradients).")
     color_precision: Literal["auto", "float32", "bfloat16"] = setting(
         "auto", "Colour-network matmuls in bfloat16 (float32 accumulation): auto uses it where the hardware runs bfloat16 "

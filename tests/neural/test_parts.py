@@ -1,13 +1,14 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import torch
 
 from capture2mesh.neural import hi_neus
 from capture2mesh.neural.config import FieldConfig, GridConfig, HiNeusConfig
 from capture2mesh.neural.encodings import GridEncoding
-from capture2mesh.neural.fields import Fields, SDFField
+from capture2mesh.neural.fields import ColorField, Fields, SDFField
 from capture2mesh.neural.rendering import composite, neus_alpha, sphere_interval
 
 
@@ -131,3 +132,15 @@ def test_nearest_matches_brute_force_across_chunks():
     squared = ((a[:, None] - b[None]) ** 2).sum(-1)
     torch.testing.assert_close(hi_neus.nearest(a, b, chunk=8), squared.min(1).values)  # five chunks of a
     torch.testing.assert_close(hi_neus.nearest(b, a, chunk=8), squared.min(0).values)
+
+
+def test_a_bfloat16_colour_network_gives_the_float32_colours_to_a_fraction_of_a_grey_level():
+    config = FieldConfig(grid=GridConfig(levels=2, log2_table=10, max_resolution=8))
+    exact, fast = ColorField(config), ColorField(replace(config, color_precision="bfloat16"))
+    fast.load_state_dict(exact.state_dict())
+    generator = torch.Generator().manual_seed(0)
+    x, d, n = (torch.nn.functional.normalize(torch.randn(2000, 3, generator=generator), dim=-1) for _ in range(3))
+    feature = torch.randn(2000, config.geo_features, generator=generator)
+    colours = fast(x, d, n, feature)
+    assert colours.dtype == torch.float32
+    assert (colours - exact(x, d, n, feature)).abs().max() < 0.5 / 255

@@ -15,3 +15,9 @@ def test_the_stages_hi_neus_parameters_reach_the_library_config():
 def test_every_training_parameter_is_documented():
     for field in fields(TrainParams):
         assert field.metadata.get("help"), f"train.{field.name} has no help text"
+
+
+def test_auto_colour_precision_is_bfloat16_only_where_the_device_runs_it_natively():
+    assert train_config(TrainParams(), native_bfloat16=True).model.color_precision == "bfloat16"
+    assert train_config(TrainParams(), native_bfloat16=False).model.color_precision == "float32"
+    assert train_config(TrainParams(color_precision="float32"), native_bfloat16=True).model.color_precision == "float32"

@@ -158,9 +158,21 @@ void grid_input_gradient_backward(const float *x, int64_t n, const float *table,
         for (int64_t i = 0; i < n; i++) {
             const float *gi = g + 3 * i, *sl = s + (i * levels + l) * features;
             float *gs = grad_s + (i * levels + l) * features;
-            memset(gs, 0, sizeof(float) * features);
             corners_of(x + 3 * i, resolution[l], size[l], offset[l], dense[l], &c);
             slopes_of(&c, resolution[l], slope);
+            if (features == 2) { /* the default: both features in registers */
+                float s0 = sl[0], s1 = sl[1], a0 = 0.0f, a1 = 0.0f;
+                for (int k = 0; k < 8; k++) {
+                    float along = slope[k][0] * gi[0] + slope[k][1] * gi[1] + slope[k][2] * gi[2];
+                    const float *row = table + c.index[k] * 2;
+                    float *grad_row = grad_table + c.index[k] * 2;
+                    a0 += along * row[0], a1 += along * row[1];
+                    grad_row[0] += along * s0, grad_row[1] += along * s1;
+                }
+                gs[0] = a0, gs[1] = a1;
+                continue;
+            }
+            memset(gs, 0, sizeof(float) * features);
             for (int k = 0; k < 8; k++) {
                 float along = slope[k][0] * gi[0] + slope[k][1] * gi[1] + slope[k][2] * gi[2];
                 const float *row = table + c.index[k] * features;
