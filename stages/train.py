@@ -49,6 +49,8 @@ class TrainParams:
     geo_margin: float = setting(1.0, "L_cd/L_global hinge in buffer cells: pulled points nearer the pseudo-surface than this are "
                                      "left to the photometric loss (0: eqs. 7–8 as written; at w_geo 1 that cost the example 1.5 dB of "
                                      "held-out PSNR and 70 % more masked Chamfer).")
+    geo_reverse: float = setting(1.0, "Weight of L_cd's target → pulled-point half (eq. 7: 1; 0: one-sided, each pulled point "
+                                      "goes to its nearest target and no target drags points to itself).")
     geo_points: int = setting(1024, "Pulled points x_q and targets x_t per step (each of the two sets).")
     geo_contrast: float = setting(1.0, "δ of the buffer's contrast w' = max(w + δ(w − mean w), 0) before targets are drawn "
                                        "(0: targets follow the averaged weights as they are).")
@@ -80,7 +82,7 @@ def train_config(params: TrainParams, native_bfloat16: bool = False) -> TrainCon
                              refresh_every=params.refresh_every, start_step=params.geo_start,
                              w_geo=params.w_geo, queries=params.geo_queries,
                              margin=params.geo_margin, contrast=params.geo_contrast, points=params.geo_points,
-                             w_surf=params.w_surf, w_global=params.w_global),
+                             w_surf=params.w_surf, w_global=params.w_global, reverse_weight=params.geo_reverse),
     )
 
 

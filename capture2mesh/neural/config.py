@@ -35,9 +35,10 @@ class FieldConfig:
     view_frequencies: int = 4
     background_hidden: int = 64
     color_precision: Literal["float32", "bfloat16"] = "float32"
-    """The colour network's matmuls in bfloat16 (autocast; float32 accumulation and output). Safe
-    there: it outputs colours, no SDF value or derivative goes through it. Twice as fast on CPUs
-    with AMX / AVX-512 BF16 and on recent GPUs; slow where bfloat16 is emulated."""
+    """The colour network's hidden layers in bfloat16 (autocast, float32 accumulation); its output
+    layer stays float32 (bfloat16 logits cost 1.2 dB of PSNR). Safe there: no SDF value goes
+    through it. Its forward and backward ran 2× faster on this AMX CPU; slow where bfloat16 is
+    emulated (the train stage's `auto` picks it only where it is native)."""
     grid: GridConfig = field(default_factory=GridConfig)
     gradient: Literal["analytic", "numerical"] = "analytic"
     """∇f by autograd (double backward for the eikonal term) or by finite differences on four
@@ -97,6 +98,11 @@ class HiNeusConfig:
     nothing. The pseudo-surface is known only to a cell, so near it the photometric loss alone
     places the surface; only what lies farther (surfaces no view supports) is pulled. 0: the
     equations as written."""
+    reverse_weight: float = 1.0
+    """Weight of L_cd's target → pulled-point half (eq. 7: 1). 0 makes L_cd one-sided: each pulled
+    point still goes to its nearest target (unseen surfaces vanish), but no target drags its
+    nearest pulled point to itself, which, where few queries land on the object, pulls ground
+    toward it."""
     detach_pull_gradient: bool = False
     """Detach ∇f in the pulling step x_q = x − f ∇f/|∇f| (eq. 4); False lets both terms learn."""
 

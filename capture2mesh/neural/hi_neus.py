@@ -122,10 +122,11 @@ def geometric_loss(field: SDFField, queries: torch.Tensor, sdf: torch.Tensor, gr
                    config: HiNeusConfig) -> tuple[torch.Tensor, dict[str, float]]:
     """L_geo (eq. 10) for pulled points of `queries` against the resampled targets."""
     pulled = pull(queries, sdf, gradients, config.detach_pull_gradient)
-    to_targets, to_pulled = nearest(pulled, targets), nearest(targets, pulled)
+    to_targets = nearest(pulled, targets)
     margin = config.margin * 2.0 / resolution  # cells → unit-cube lengths
-    loss_cd = 0.5 * ((beyond_margin(to_targets, margin) ** 2).mean()
-                     + (beyond_margin(to_pulled, margin) ** 2).mean())  # eq. 7, squared distances
+    loss_cd = 0.5 * (beyond_margin(to_targets, margin) ** 2).mean()  # eq. 7, squared distances
+    if config.reverse_weight:
+        loss_cd = loss_cd + 0.5 * config.reverse_weight * (beyond_margin(nearest(targets, pulled), margin) ** 2).mean()
     index, inside = cell_index(pulled, resolution)
     keep = inside & state.valid[index]  # x_q': inside the cube, in cells some ray sample reached
     if keep.any():

@@ -144,3 +144,18 @@ def test_a_bfloat16_colour_network_gives_the_float32_colours_to_a_fraction_of_a_
     colours = fast(x, d, n, feature)
     assert colours.dtype == torch.float32
     assert (colours - exact(x, d, n, feature)).abs().max() < 0.5 / 255
+
+
+def test_a_one_sided_chamfer_lets_no_target_drag_points_to_itself():
+    field = SDFField(FieldConfig(init_radius=0.5, grid=GridConfig(levels=2, log2_table=10, max_resolution=8)))
+    with torch.no_grad():
+        field.net[-1].weight.zero_()  # exactly the sphere of radius 0.5
+    sphere = torch.nn.functional.normalize(torch.randn(2000, 3), dim=-1)
+    queries = sphere * 0.4  # pulled onto the sphere
+    sdf, _, gradient = field.with_gradient(queries)
+    state = hi_neus.BufferState(torch.ones(64 ** 3), torch.zeros(64 ** 3), torch.ones(64 ** 3, dtype=torch.bool))
+    targets = torch.cat([sphere * 0.5, torch.tensor([[0.0, 0.0, 0.95]])])  # the sphere, and one far target
+    both, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, targets, state, 64, HiNeusConfig(w_global=0.0))
+    one_sided, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, targets, state, 64,
+                                          HiNeusConfig(w_global=0.0, reverse_weight=0.0))
+    assert one_sided.item() < 1e-6 < both.item()  # only the far target's pull on the nearest point counted
