@@ -35,11 +35,11 @@ class FieldConfig:
     view_frequencies: int = 4
     background_hidden: int = 64
     color_precision: Literal["float32", "bfloat16"] = "float32"
-    """The colour networks' hidden layers (the object's and the background's) in bfloat16 (autocast,
-    float32 accumulation); their output layers stay float32 (bfloat16 logits cost 1.2 dB of PSNR).
-    Safe there: no SDF value goes through them. The colour network's forward and backward ran 2×
-    faster on this AMX CPU; slow where bfloat16 is emulated (the train stage's `auto` picks it
-    only where it is native)."""
+    """The colour network's hidden layers in bfloat16 (autocast, float32 accumulation); its output
+    layer stays float32 (bfloat16 logits cost the example 1.2 dB of held-out PSNR). No SDF value
+    goes through it. Its forward and backward ran 2× faster on this AMX CPU; slow where bfloat16 is
+    emulated (the train stage's `auto` picks it only where it is native). The background network
+    stays float32: with bfloat16 hidden layers there the example's object lost 4.5 dB."""
     grid: GridConfig = field(default_factory=GridConfig)
     gradient: Literal["analytic", "numerical"] = "analytic"
     """∇f by autograd (double backward for the eikonal term) or by finite differences on four

@@ -19,14 +19,6 @@ def mlp(inputs: int, hidden: int, layers: int, outputs: int, activation: str = "
     return nn.Sequential(*modules)
 
 
-def appearance_mlp(net: nn.Sequential, inputs: torch.Tensor, bfloat16: bool) -> torch.Tensor:
-    """net(inputs), its hidden layers in bfloat16 when asked (autocast, float32 accumulation) and its
-    output layer in float32: bfloat16 outputs (3 significant digits) cost the example 1.2 dB."""
-    with torch.autocast(inputs.device.type, dtype=torch.bfloat16, enabled=bfloat16):
-        hidden = net[:-1](inputs)
-    return net[-1](hidden.float())
-
-
 _TETRAHEDRON = torch.tensor([[1.0, -1.0, -1.0], [-1.0, -1.0, 1.0], [-1.0, 1.0, -1.0], [1.0, 1.0, 1.0]])
 
 
@@ -128,7 +120,9 @@ class SDFField(nn.Module):
 
 class ColorField(nn.Module):
     """g(x, d, n, feature) → linear RGB in [0, 1] (IDR/NeuS colour network, small for speed; ReLU as
-    NeuS's: no derivative of it in x is ever taken, so softplus would only cost exp and log)."""
+    NeuS's: no derivative of it in x is ever taken, so softplus would only cost exp and log).
+    With bfloat16 precision the hidden layers run in bfloat16 and the output layer in float32: a
+    bfloat16 logit (3 significant digits) cost the example 1.2 dB of held-out PSNR."""
 
     def __init__(self, config: FieldConfig):
         super().__init__()
@@ -139,7 +133,9 @@ class ColorField(nn.Module):
 
     def forward(self, x, directions, normals, features) -> torch.Tensor:
         inputs = torch.cat([x, self.view_encoding(directions), normals, features], -1)
-        return torch.sigmoid(appearance_mlp(self.net, inputs, self.bfloat16))
+        with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=self.bfloat16):
+            hidden = self.net[:-1](inputs)
+        return torch.sigmoid(self.net[-1](hidden.float()))
 
 
 class Variance(nn.Module):
@@ -162,14 +158,13 @@ class BackgroundField(nn.Module):
         self.view_encoding = FrequencyEncoding(config.view_frequencies)
         inputs = 4 + (self.position_encoding.output_dim - 3) + self.view_encoding.output_dim
         self.net = mlp(inputs, config.background_hidden, 2, 4, "relu")
-        self.bfloat16 = config.color_precision == "bfloat16"
 
     def forward(self, x: torch.Tensor, directions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         radius = x.norm(dim=-1, keepdim=True).clamp_min(1.0)
         on_sphere = x / radius
         encoded = torch.cat([on_sphere, 1.0 / radius, self.position_encoding(on_sphere)[:, 3:],
                              self.view_encoding(directions)], dim=-1)
-        out = appearance_mlp(self.net, encoded, self.bfloat16)
+        out = self.net(encoded)
         return nn.functional.softplus(out[:, 0]), torch.sigmoid(out[:, 1:])
 
 
