@@ -23,9 +23,10 @@ class TrainParams:
         "analytic", "∇f exact by the chain rule (on the CPU the compiled grid kernel gives the grid's share; only the small "
                     "MLP is differentiated twice) or by finite differences on 4 taps (the MLP runs on each: 1.3× slower).")
     activation: Literal["relu", "softplus"] = setting("relu", "SDF-network activation (softplus for analytic gradients).")
-    color_precision: Literal["auto", "float32", "bfloat16"] = setting(
-        "auto", "Hidden layers of the colour network in bfloat16 (float32 accumulation and output layer): auto uses "
-                "it where the hardware runs bfloat16 natively (AMX / AVX-512 BF16 CPUs, GPUs that do).")
+    color_precision: Literal["float32", "auto", "bfloat16"] = setting(
+        "float32", "Hidden layers of the colour network in bfloat16 (float32 accumulation and output layer; auto: where "
+                   "the hardware runs bfloat16 natively). 1.2× faster steps here, but on one example capture it cost the "
+                   "object 3.7 dB of masked PSNR with the analytic gradient, so float32 is the default.")
     steps: int = setting(1600, "Optimization steps (≈ 1.5 min on 2 CPU cores at the preview sizes).")
     rays_per_step: int = setting(512, "Rays per step, drawn across all training views.")
     learning_rate: float = setting(0.01, "Adam learning rate (warm-up, then cosine decay).")
