@@ -19,6 +19,8 @@ def test_every_training_parameter_is_documented():
 
 
 def test_auto_colour_precision_is_bfloat16_only_where_the_device_runs_it_natively():
-    assert train_config(TrainParams(), native_bfloat16=True).model.color_precision == "bfloat16"
-    assert train_config(TrainParams(), native_bfloat16=False).model.color_precision == "float32"
+    auto = TrainParams(color_precision="auto")
+    assert train_config(auto, native_bfloat16=True).model.color_precision == "bfloat16"
+    assert train_config(auto, native_bfloat16=False).model.color_precision == "float32"
+    assert train_config(TrainParams(), native_bfloat16=True).model.color_precision == "float32"  # the default
     assert train_config(TrainParams(color_precision="float32"), native_bfloat16=True).model.color_precision == "float32"
