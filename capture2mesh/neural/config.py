@@ -36,10 +36,11 @@ class FieldConfig:
     background_hidden: int = 64
     color_precision: Literal["float32", "bfloat16"] = "float32"
     """The colour network's hidden layers in bfloat16 (autocast, float32 accumulation); its output
-    layer stays float32 (bfloat16 logits cost the example 1.2 dB of held-out PSNR). No SDF value
-    goes through it. Its forward and backward ran 2× faster on this AMX CPU; slow where bfloat16 is
-    emulated (the train stage's `auto` picks it only where it is native). The background network
-    stays float32: with bfloat16 hidden layers there the example's object lost 4.5 dB."""
+    layer stays float32 (bfloat16 logits cost the example 1.2 dB of held-out PSNR). Its forward and
+    backward ran 2× faster on this AMX CPU, slow where bfloat16 is emulated (the train stage's
+    `auto` picks it only where it is native). Not the default: on one of two example renders it
+    cost the object 3.7 dB of masked PSNR (its gradient reaches ∇f through the normals). The
+    background network stays float32 (bfloat16 there cost that render another 1.3 dB)."""
     grid: GridConfig = field(default_factory=GridConfig)
     gradient: Literal["analytic", "numerical"] = "analytic"
     """∇f by autograd (double backward for the eikonal term) or by finite differences on four
