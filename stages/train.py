@@ -43,13 +43,13 @@ class TrainParams:
     refresh_every: int = setting(10, "Steps accumulated before the buffer is refreshed.")
     geo_start: int = setting(400, "Step at which L_geo switches on.")
     w_geo: float = setting(1.0, "L_geo weight (eq. 12). The paper's 0.01 or 0.1 are for 300k steps; with the 1-cell margin, "
-                                "1.0 at our 1.6k steps took 44 % off the example's raw Noise% with the object's PSNR kept, "
-                                "22 % off the bunny's at 0.9 dB less PSNR.")
+                                "1.0 at our 1.6k steps took 50 % off the example's raw Noise% with its PSNR kept, "
+                                "23 % off the bunny's at 0.7 dB less PSNR (bench of 2440e51).")
     geo_queries: Literal["samples", "weights"] = setting(
         "samples", "Ray samples pulled to the surface for L_geo: any (removes surfaces no view sees) or by rendering weight.")
     geo_margin: float = setting(1.0, "L_cd/L_global hinge in buffer cells: pulled points nearer the pseudo-surface than this are "
                                      "left to the photometric loss (0: eqs. 7–8 as written; at w_geo 1 that cost the example 1.5 dB of "
-                                     "held-out PSNR and 70 % more masked Chamfer).")
+                                     "held-out PSNR and 70 % more masked Chamfer, with the numerical gradient).")
     geo_reverse: float = setting(1.0, "Weight of L_cd's target → pulled-point half (eq. 7: 1; 0: one-sided, each pulled point "
                                       "goes to its nearest target and no target drags points to itself).")
     geo_points: int = setting(1024, "Pulled points x_q and targets x_t per step (each of the two sets).")

@@ -39,8 +39,8 @@ class FieldConfig:
     layer stays float32 (bfloat16 logits cost the example 1.2 dB of held-out PSNR). Its forward and
     backward ran 2× faster on this AMX CPU, slow where bfloat16 is emulated (the train stage's
     `auto` picks it only where it is native). Not the default: on one of two example renders it
-    cost the object 3.7 dB of masked PSNR (its gradient reaches ∇f through the normals). The
-    background network stays float32 (bfloat16 there cost that render another 1.3 dB)."""
+    cost the object 3.7 dB of masked PSNR (why is not known). The background network stays
+    float32: with it in bfloat16 too, another render's object reached only 19.6 dB."""
     grid: GridConfig = field(default_factory=GridConfig)
     gradient: Literal["analytic", "numerical"] = "analytic"
     """∇f by autograd (double backward for the eikonal term) or by finite differences on four

@@ -69,10 +69,7 @@ class TargetSampler:
     def __init__(self, state: BufferState, resolution: int, delta: float):
         self.resolution = resolution
         self.cdf = contrast(state.weights, state.valid, delta).double().cumsum(0)
-
-    @property
-    def empty(self) -> bool:
-        return bool(self.cdf[-1] <= 0)
+        self.empty = bool(self.cdf[-1] <= 0)  # read once per refresh (a device sync on CUDA), not per draw
 
     def draw(self, count: int, generator: torch.Generator | None) -> torch.Tensor | None:
         """`count` targets in [−1, 1]³, or None while no cell carries weight."""
