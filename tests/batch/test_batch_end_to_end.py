@@ -77,15 +77,27 @@ def test_batch_makes_two_glbs_and_one_clear_failure_then_recomputes_nothing(tiny
 def test_ctrl_c_keeps_finished_captures_and_the_rerun_resumes(tiny_example, tmp_path):
     captures = _folder(tiny_example, tmp_path, ("a", "b"), corrupt=False)
     out = tmp_path / "out"
-    batch = subprocess.Popen(_batch(captures, out, "--jobs", "1"), stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True)
+    console = tmp_path / "batch-stdout.txt"  # a file, not a pipe nobody reads while we wait
+    with open(console, "w") as stdout:
+        batch = subprocess.Popen(_batch(captures, out, "--jobs", "1"), stdout=stdout, stderr=subprocess.PIPE,
+                                 text=True)
     deadline = time.monotonic() + 600
-    def b_frames_done() -> bool:  # a finished stage folder (not the .tmp-… one being written)
-        return any(json.loads(m.read_text()).get("state") == "SUCCESS"
-                   for m in (out / "work" / "b" / "frames").glob("[!.]*/manifest.json"))
+    b_work = out / "work" / "b"
 
-    while not b_frames_done() and batch.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.2)  # wait until a is finished and b is part-way through its pipeline
+    def b_past_frames() -> bool:
+        """b's frames are finished: a SUCCESS frames folder (not the .tmp-… one being written), or
+        any later stage of b already begun."""
+        frames_done = any(json.loads(m.read_text()).get("state") == "SUCCESS"
+                          for m in (b_work / "frames").glob("[!.]*/manifest.json"))
+        later_begun = any(path.is_dir() and path.name != "frames" for path in b_work.glob("*"))
+        return frames_done or later_begun
+
+    while not b_past_frames() and batch.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)  # wait until a is finished and b is part-way through its pipeline
+    if batch.poll() is not None:  # the window was missed: say what the batch did instead
+        tree = sorted(str(p.relative_to(out)) for p in (out / "work").glob("*/*/*"))
+        pytest.fail(f"the batch ended (code {batch.returncode}) before b got past its frames; "
+                    f"stdout: {console.read_text()[-2000:]}; stderr: {batch.stderr.read()[-2000:]}; work: {tree}")
     batch.send_signal(signal.SIGINT)
     _, stderr = batch.communicate(timeout=120)
     assert batch.returncode == 130, stderr
