@@ -70,6 +70,10 @@ class RenderConfig:
     """Sharpness used to place the fine samples (NeuS up-sampling's first round)."""
     anneal_steps: int = 1000
     """Cos-anneal length: early on, samples see the surface from both sides (NeuS)."""
+    color_min_weight: float = 1e-4
+    """The colour network runs only on samples whose rendering weight exceeds this (0: on all).
+    A skipped sample would add less than this to its pixel; empty space and what lies behind a
+    surface make up most samples once the surface is sharp."""
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,7 @@ class RenderOutput:
     gradients: torch.Tensor  # R, S, 3: ∇f (differentiable)
     depth: torch.Tensor  # R
     laplacian: torch.Tensor | None = None  # R·S: Δf, where the backbone gives it (neuralangelo)
+    color_fraction: float = 1.0  # share of the samples the colour network was evaluated on
 
 
 def sphere_interval(origins: torch.Tensor, directions: torch.Tensor, min_near: float = 0.05):
@@ -79,20 +80,37 @@ def render_rays(fields: Fields, origins: torch.Tensor, directions: torch.Tensor,
     points = origins[:, None] + directions[:, None] * mid[..., None]
     flat_dirs = directions[:, None].expand_as(points).reshape(-1, 3)
     sdf, features, gradients, laplacian = fields.sdf.with_derivatives(points.reshape(-1, 3), create_graph=create_graph)
-    normals = gradients / gradients.norm(dim=-1, keepdim=True).clamp_min(1e-6)
-    colors = fields.color(points.reshape(-1, 3), flat_dirs, normals, features).reshape(rays, -1, 3)
     true_cos = (flat_dirs * gradients).sum(-1)
     # Cos-anneal (NeuS): early, the opacity sees the surface from both sides; later only front-facing.
     cos = -(torch.relu(-true_cos * 0.5 + 0.5) * (1 - cos_anneal) + torch.relu(-true_cos) * cos_anneal)
     alpha = neus_alpha(sdf, cos, dists.reshape(-1), fields.variance.inv_s()).reshape(rays, -1)
     weights = composite(alpha)
-    foreground = (weights[..., None] * colors).sum(1)
+    colors, seen = _sample_colors(fields, points.reshape(-1, 3), flat_dirs, gradients, features,
+                                  weights.detach().reshape(-1), config.color_min_weight)
+    foreground = (weights[..., None] * colors.reshape(rays, -1, 3)).sum(1)
     opacity = weights.sum(-1)
     background = _background(fields, origins, directions, far, config, generator)
     color = foreground + (1 - opacity)[:, None] * background
     depth = (weights * mid).sum(-1)
     return RenderOutput(color, opacity, weights, points, sdf.reshape(rays, -1),
-                        gradients.reshape(rays, -1, 3), depth, laplacian)
+                        gradients.reshape(rays, -1, 3), depth, laplacian, seen)
+
+
+def _sample_colors(fields: Fields, points, directions, gradients, features, weights: torch.Tensor,
+                   min_weight: float) -> tuple[torch.Tensor, float]:
+    """Colours of the samples whose rendering weight exceeds `min_weight` (zero elsewhere), and the
+    fraction that was evaluated. A sample below it adds under min_weight to its pixel, and as much
+    to the colour network's gradients: empty space in front of a surface and everything behind it
+    are skipped."""
+    def colors_at(x, d, g, feature):
+        return fields.color(x, d, g / g.norm(dim=-1, keepdim=True).clamp_min(1e-6), feature)
+
+    if min_weight <= 0:
+        return colors_at(points, directions, gradients, features), 1.0
+    index = (weights > min_weight).nonzero().squeeze(1)
+    picked = colors_at(points[index], directions[index], gradients[index], features[index])
+    colors = torch.zeros(len(points), 3, device=points.device, dtype=picked.dtype).index_copy(0, index, picked)
+    return colors, len(index) / max(len(points), 1)
 
 
 def _background(fields: Fields, origins, directions, far, config: RenderConfig, generator) -> torch.Tensor:

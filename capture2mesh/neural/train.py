@@ -34,6 +34,7 @@ class TrainResult:
     samples_per_second: float
     losses: dict[str, float]
     inv_s: float
+    color_fraction: float  # share of the last step's samples the colour network ran on
     psnr_holdout: float | None
     holdout_views: int
     resumed_from: int = 0
@@ -102,7 +103,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         loss_rgb = (out.color - target).abs().mean()  # L1, as NeuS (eq. 2 uses L2; L1 is robuster)
         loss_eik = ((out.gradients.norm(dim=-1) - 1) ** 2).mean()  # eq. 11
         loss = loss_rgb + config.w_eikonal * loss_eik
-        terms = {"rgb": loss_rgb.item(), "eikonal": loss_eik.item()}
+        terms = {"rgb": loss_rgb.item(), "eikonal": loss_eik.item(), "color_fraction": out.color_fraction}
         if out.laplacian is not None and config.w_curvature > 0:
             loss_curvature = out.laplacian.abs().mean()
             loss = loss + config.w_curvature * loss_curvature
@@ -152,8 +153,9 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
     return fields, TrainResult(
         config.steps, round(seconds, 2),
         round(steps_run * config.rays_per_step * samples_per_ray / max(seconds, 1e-9), 1),
-        {k: round(v, 6) for k, v in last.items() if isinstance(v, float)},
-        fields.variance.inv_s().detach().item(), psnr, len(held_out), start, history)
+        {k: round(v, 6) for k, v in last.items() if isinstance(v, float) and k != "color_fraction"},
+        fields.variance.inv_s().detach().item(), round(last.get("color_fraction", 1.0), 3), psnr, len(held_out),
+        start, history)
 
 
 def load_held_out(capture: Path, held_out: list[View], max_side: int, device: torch.device) -> list[View]:

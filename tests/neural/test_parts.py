@@ -6,10 +6,10 @@ from dataclasses import replace
 import torch
 
 from capture2mesh.neural import hi_neus
-from capture2mesh.neural.config import FieldConfig, GridConfig, HiNeusConfig
+from capture2mesh.neural.config import FieldConfig, GridConfig, HiNeusConfig, RenderConfig
 from capture2mesh.neural.encodings import GridEncoding
 from capture2mesh.neural.fields import ColorField, Fields, SDFField
-from capture2mesh.neural.rendering import composite, neus_alpha, sphere_interval
+from capture2mesh.neural.rendering import composite, neus_alpha, render_rays, sphere_interval
 
 
 def test_sdf_starts_as_the_init_sphere():
@@ -159,3 +159,22 @@ def test_a_one_sided_chamfer_lets_no_target_drag_points_to_itself():
     one_sided, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, targets, state, 64,
                                           HiNeusConfig(w_global=0.0, reverse_weight=0.0))
     assert one_sided.item() < 1e-6 < both.item()  # only the far target's pull on the nearest point counted
+
+
+def test_colours_are_skipped_only_where_a_sample_adds_almost_nothing():
+    torch.manual_seed(0)
+    fields = Fields(FieldConfig(grid=GridConfig(levels=4, log2_table=12, max_resolution=32)))
+    with torch.no_grad():
+        fields.variance.v.fill_(0.6)  # inv_s ≈ 400: a sharp sphere, opaque behind its surface
+    origins = torch.tensor([[0.0, 0.0, -2.5]]).repeat(64, 1)
+    directions = torch.nn.functional.normalize(torch.randn(64, 3) * 0.15 + torch.tensor([0.0, 0.0, 1.0]), dim=-1)
+    render = RenderConfig(coarse_samples=24, fine_samples=16, background_samples=4)
+    full = render_rays(fields, origins, directions, replace(render, color_min_weight=0.0), 1.0,
+                       torch.Generator().manual_seed(1))
+    skipped = render_rays(fields, origins, directions, render, 1.0, torch.Generator().manual_seed(1))
+    assert full.color_fraction == 1.0 and skipped.color_fraction < 0.7
+    samples = render.coarse_samples + render.fine_samples
+    # each skipped sample had weight ≤ 1e-4 and a colour in [0, 1]
+    assert (full.color - skipped.color).abs().max().item() <= samples * render.color_min_weight
+    skipped.color.sum().backward()
+    assert all(p.grad is not None for p in fields.color.parameters())
