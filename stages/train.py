@@ -45,6 +45,8 @@ class TrainParams:
     buffer_resolution: int = setting(64, "Hi-NeuS grid-buffer resolution (32, 64 or 128).")
     refresh_every: int = setting(10, "Steps accumulated before the buffer is refreshed.")
     geo_start: int = setting(400, "Step at which L_geo switches on.")
+    geo_stop: int = setting(0, "Step from which L_geo is off again, the last steps left to the photometric loss (0: never). "
+                               "On the bunny, 1000 or 1200 did not bring back the PSNR L_geo cost (ablation of 2026-12-14).")
     w_geo: float = setting(1.0, "L_geo weight (eq. 12). The paper's 0.01 or 0.1 are for 300k steps; with the 1-cell margin, "
                                 "1.0 at our 1.6k steps took 50 % off the example's raw Noise% with its PSNR kept, "
                                 "23 % off the bunny's at 0.7 dB less PSNR (bench of 2440e51).")
@@ -84,7 +86,7 @@ def train_config(params: TrainParams, native_bfloat16: bool = False) -> TrainCon
                             background_samples=params.background_samples, anneal_steps=params.anneal_steps,
                             color_min_weight=params.color_min_weight),
         hi_neus=HiNeusConfig(enabled=params.hi_neus, resolution=params.buffer_resolution,
-                             refresh_every=params.refresh_every, start_step=params.geo_start,
+                             refresh_every=params.refresh_every, start_step=params.geo_start, stop_step=params.geo_stop,
                              w_geo=params.w_geo, queries=params.geo_queries,
                              margin=params.geo_margin, contrast=params.geo_contrast, points=params.geo_points,
                              w_surf=params.w_surf, w_global=params.w_global, reverse_weight=params.geo_reverse),

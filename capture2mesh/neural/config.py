@@ -94,6 +94,9 @@ class HiNeusConfig:
     ray sees now are refined)."""
     start_step: int = 300
     """L_geo switches on after the cos-anneal warm-up has shaped a first surface."""
+    stop_step: int = 0
+    """L_geo switches off from this step on (0: never), leaving the last steps to the photometric
+    loss alone; the buffer stops too."""
     w_geo: float = 0.01
     """The paper uses 0.01 and 0.1 (more compact) over 300k steps; our budgets are 1.6k–20k steps."""
     w_surf: float = 0.1

@@ -41,10 +41,10 @@ class GridBuffer:
     @torch.no_grad()
     def record(self, points: torch.Tensor, weights: torch.Tensor, sdf: torch.Tensor) -> None:
         index, inside = cell_index(points.reshape(-1, 3), self.resolution)
-        index = index[inside]
-        self.weight_sum.index_add_(0, index, weights.reshape(-1)[inside].float())
-        self.sdf_sum.index_add_(0, index, sdf.reshape(-1)[inside].float())
-        self.hits.index_add_(0, index, torch.ones_like(index, dtype=self.hits.dtype))
+        counted = inside.to(self.hits.dtype)  # a point outside adds 0 to its clamped cell (no boolean gather)
+        self.weight_sum.index_add_(0, index, weights.reshape(-1).float() * counted)
+        self.sdf_sum.index_add_(0, index, sdf.reshape(-1).float() * counted)
+        self.hits.index_add_(0, index, counted)
 
     def refresh(self) -> BufferState:
         """The averages so far (w_t = Σ w_i / n_i, f(x_t) = Σ f(x_i) / n_i), then start anew."""

@@ -89,3 +89,11 @@ def test_normal_map_previews_show_the_surface_taking_shape(unit_capture, tmp_pat
     assert [p.name for p in previews] == ["step_000002.png", "step_000004.png", "step_000006.png"]
     image = np.asarray(Image.open(previews[-1]))
     assert image.shape == (18, 24, 3) and image.std() > 1  # the sphere's normals, not a blank frame
+
+
+def test_l_geo_is_off_from_its_stop_step(unit_capture, tmp_path):
+    config = replace(TINY, steps=8, log_every=1, hi_neus=replace(TINY.hi_neus, stop_step=6))
+    history = train(unit_capture, tmp_path, config, torch.device("cpu"))[1].history
+    with_geo = [row["step"] for row in history if "geo_cd" in row]
+    assert with_geo and max(with_geo) == 6  # logged step = step index + 1: indices 2–5 have it
+    assert all("geo_cd" not in row for row in history if row["step"] > 6)
