@@ -93,15 +93,15 @@ def render_rays(fields: Fields, origins: torch.Tensor, directions: torch.Tensor,
     color = foreground + (1 - opacity)[:, None] * background
     depth = (weights * mid).sum(-1)
     return RenderOutput(color, opacity, weights, points, sdf.reshape(rays, -1),
-                        gradients.reshape(rays, -1, 3), depth, laplacian, seen)
+                        gradients.reshape(rays, -1, 3), depth, laplacian, color_fraction=seen)
 
 
 def _sample_colors(fields: Fields, points, directions, gradients, features, weights: torch.Tensor,
                    min_weight: float) -> tuple[torch.Tensor, float]:
     """Colours of the samples whose rendering weight exceeds `min_weight` (zero elsewhere), and the
-    fraction that was evaluated. A sample below it adds under min_weight to its pixel, and as much
-    to the colour network's gradients: empty space in front of a surface and everything behind it
-    are skipped."""
+    fraction that was evaluated: empty space in front of a surface and what lies behind it are
+    skipped. A skipped sample would have added less than min_weight to its pixel; the gradient of
+    its weight then treats it as black, a bias of the same order."""
     def colors_at(x, d, g, feature):
         return fields.color(x, d, g / g.norm(dim=-1, keepdim=True).clamp_min(1e-6), feature)
 
