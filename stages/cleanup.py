@@ -22,7 +22,7 @@ class CleanupParams:
 
 class CleanupStage(Stage):
     name = "cleanup"
-    version = "7"
+    version = "8"
     summary = "Remove ground, floaters and background shell; repair; decimate to the detail budget."
     Params = CleanupParams
     inputs = ("extract", "normalize", "frames")

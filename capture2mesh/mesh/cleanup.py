@@ -32,15 +32,17 @@ class Floor:
 
 def find_floor(mesh: trimesh.Trimesh, estimate: float, search: float = 0.1, bin_size: float = 0.004,
                min_area_fraction: float = 0.02, layer_fraction: float = 0.25, max_rise: float = 0.06) -> Floor:
-    """The reconstructed ground near the sparse-point estimate, from the mesh's near-horizontal faces
-    within ±`search` (area-weighted heights). The sparse points' plane sits a little off the surface
-    the network learns, and the ground right around the object often comes out a little raised:
-    flat layers stacked on the densest one (each ≥ `layer_fraction` of it, up to `max_rise`) are
-    floor too."""
+    """The reconstructed ground near the sparse-point estimate, from the mesh's upward-facing flat
+    faces within ±`search` (area-weighted heights): the ground the cameras see faces them, while a
+    reconstructed floor is often a slab whose downward-facing underside, which no camera sees, can
+    hold more area than its top (Hi-NeuS thins the top). The sparse points' plane sits a little off
+    the surface the network learns, and the ground right around the object often comes out a little
+    raised: flat layers stacked on the densest one (each ≥ `layer_fraction` of it, up to
+    `max_rise`) are floor too."""
     if len(mesh.faces) == 0:
         return Floor(estimate, estimate)
     heights = mesh.triangles_center[:, 2]
-    flat = (np.abs(mesh.face_normals[:, 2]) > 0.9) & (np.abs(heights - estimate) < search)
+    flat = (mesh.face_normals[:, 2] > 0.9) & (np.abs(heights - estimate) < search)
     areas = mesh.area_faces
     if areas[flat].sum() < min_area_fraction * areas.sum():
         return Floor(estimate, estimate)

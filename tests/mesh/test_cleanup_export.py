@@ -84,6 +84,14 @@ def test_the_floor_is_found_on_the_meshes_own_ground_with_its_raised_patch():
     assert find_floor(body, estimate=-0.39) == type(floor)(-0.39, -0.39)
 
 
+def test_the_floor_is_the_top_of_a_reconstructed_slab_not_its_larger_underside():
+    top = _floor(-0.36, 0.9)  # the ground the cameras see, thinned (as Hi-NeuS leaves it)
+    underside = _floor(-0.42, 1.4)
+    underside.invert()  # faces down: no camera sees it
+    floor = find_floor(trimesh.util.concatenate([top, underside]), estimate=-0.39)
+    assert abs(floor.height - (-0.36)) < 0.005
+
+
 def test_isolation_removes_a_raised_floor_patch_but_keeps_the_objects_walls():
     leg = trimesh.creation.cylinder(radius=0.05, height=0.6, sections=24)
     leg.apply_translation([0, 0, -0.36 + 0.3])  # stands on the floor
