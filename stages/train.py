@@ -48,8 +48,9 @@ class TrainParams:
     geo_stop: int = setting(0, "Step from which L_geo is off again, the last steps left to the photometric loss (0: never). "
                                "On the bunny, 1000 or 1200 did not bring back the PSNR L_geo cost (ablation of 2026-12-14).")
     w_geo: float = setting(1.0, "L_geo weight (eq. 12). The paper's 0.01 or 0.1 are for 300k steps; with the 1-cell margin, "
-                                "1.0 at our 1.6k steps took 50 % off the example's raw Noise% with its PSNR kept, "
-                                "23 % off the bunny's at 0.7 dB less PSNR (bench of 2440e51).")
+                                "1.0 at our 1.6k steps took 50–53 % off the example's raw Noise% (held-out PSNR +0.02, −0.24, "
+                                "+0.34 dB in three benches), 22–24 % off the bunny's at 0.6–0.7 dB less PSNR (benches of "
+                                "2440e51, 44dbdfc, c2407f7).")
     geo_queries: Literal["samples", "weights"] = setting(
         "samples", "Ray samples pulled to the surface for L_geo: any (removes surfaces no view sees) or by rendering weight.")
     geo_margin: float = setting(1.0, "L_cd/L_global hinge in buffer cells: pulled points nearer the pseudo-surface than this are "

@@ -79,8 +79,10 @@ def test_ctrl_c_keeps_finished_captures_and_the_rerun_resumes(tiny_example, tmp_
     out = tmp_path / "out"
     console = tmp_path / "batch-stdout.txt"  # a file, not a pipe nobody reads while we wait
     with open(console, "w") as stdout:
+        # Ctrl-C as at a terminal: a suite started in the background (`make test &`, nohup) ignores
+        # SIGINT, and a child started from it would inherit that and finish regardless.
         batch = subprocess.Popen(_batch(captures, out, "--jobs", "1"), stdout=stdout, stderr=subprocess.PIPE,
-                                 text=True)
+                                 text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 600
     b_work = out / "work" / "b"
 
