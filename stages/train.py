@@ -38,7 +38,8 @@ class TrainParams:
     background_samples: int = setting(8, "NeRF++ background samples per ray.")
     color_min_weight: float = setting(
         1e-4, "The colour network runs only on samples whose rendering weight exceeds this (0: on all). Once the "
-              "surface is sharp that is about a fifth of them; 1.13× the samples/s on DTU 24, held-out PSNR not lower.")
+              "surface is sharp that is a tenth (example) to a fifth (DTU 24) of them; 1.13× the samples/s on DTU 24, "
+              "held-out PSNR not lower.")
     anneal_steps: int = setting(500, "Cos-anneal length in steps.")
     w_eikonal: float = setting(0.1, "Eikonal loss weight (eq. 11).")
     hi_neus: bool = setting(True, "The Hi-NeuS refinement; false trains the plain backbone (the baseline).")
@@ -49,7 +50,7 @@ class TrainParams:
                                "On the bunny, 1000 or 1200 did not bring back the PSNR L_geo cost (ablation of 2026-12-14).")
     w_geo: float = setting(1.0, "L_geo weight (eq. 12). The paper's 0.01 or 0.1 are for 300k steps; with the 1-cell margin, "
                                 "1.0 at our 1.6k steps took 50–53 % off the example's raw Noise% (held-out PSNR +0.02, −0.24, "
-                                "+0.34 dB in three benches), 22–24 % off the bunny's at 0.6–0.7 dB less PSNR (benches of "
+                                "+0.34 dB in three benches), 22–25 % off the bunny's at 0.6–0.7 dB less PSNR (benches of "
                                 "2440e51, 44dbdfc, c2407f7).")
     geo_queries: Literal["samples", "weights"] = setting(
         "samples", "Ray samples pulled to the surface for L_geo: any (removes surfaces no view sees) or by rendering weight.")
