@@ -109,7 +109,8 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
             loss = loss + config.w_curvature * loss_curvature
             terms["curvature"] = loss_curvature.item()
 
-        if config.hi_neus.enabled and not 0 < config.hi_neus.stop_step <= step:
+        stopped = 0 < config.hi_neus.stop_step <= step  # L_geo and the buffer are off from stop_step on
+        if config.hi_neus.enabled and not stopped:
             buffer.record(out.points.detach(), out.weights.detach(), out.sdf.detach())
             if sampler is not None and step >= config.hi_neus.start_step:
                 targets = sampler.draw(config.hi_neus.points, generator)
