@@ -18,11 +18,13 @@ class CleanupParams:
     centre_radius: float = setting(0.5, "A kept part must come this close to the centre of interest (unit radii).")
     ground_band: float = setting(0.02, "Faces within this height of the ground plane are the ground.")
     smooth_steps: int = setting(0, "Taubin smoothing iterations (0 = none).")
+    close_bottom: bool = setting(True, "Close the object's foot, left open where the ground was cut away, with a "
+                                       "flat cap on the floor (a watertight bottom).")
 
 
 class CleanupStage(Stage):
     name = "cleanup"
-    version = "8"
+    version = "9"
     summary = "Remove ground, floaters and background shell; repair; decimate to the detail budget."
     Params = CleanupParams
     inputs = ("extract", "normalize", "frames")
@@ -43,7 +45,7 @@ class CleanupStage(Stage):
             ctx.warn("the object is joined to the background shell; it was cut at the shell, so it may keep "
                      "some background (a ground found from sparse points avoids this)")
         budget = DETAIL_BUDGETS[params.detail]
-        mesh = repair_and_decimate(isolated, budget, params.smooth_steps)
+        mesh = repair_and_decimate(isolated, budget, params.smooth_steps, fill_vertices=stats.contact_vertices)
         if len(mesh.faces) > 1.05 * budget:
             ctx.warn(f"decimation stopped at {len(mesh.faces)} faces, above the {params.detail} budget of {budget}")
         mesh.export(ctx.output("mesh.ply"))
@@ -51,7 +53,8 @@ class CleanupStage(Stage):
         return {**noise, **ground, "faces": int(len(mesh.faces)), "budget": budget, "raw_faces": int(len(raw.faces)),
                 "components": stats.components, "components_kept": stats.kept_components,
                 "ground_faces_removed": stats.ground_faces_removed, "faces_removed": stats.faces_removed,
-                "cut_at_shell": stats.cut_at_shell}
+                "cut_at_shell": stats.cut_at_shell, "bottom_loops_closed": stats.contact_loops,
+                "open_edges": int(len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)))}
 
     @staticmethod
     def _isolate(ctx: StageContext, raw, params: CleanupParams):
@@ -61,7 +64,8 @@ class CleanupStage(Stage):
 
         from capture2mesh.mesh.cleanup import find_ground_plane, isolate_object, isolate_on_plane
 
-        options = {"centre_radius": params.centre_radius, "ground_band": params.ground_band}
+        options = {"centre_radius": params.centre_radius, "ground_band": params.ground_band,
+                   "close_bottom": params.close_bottom}
         normalization = json.loads(ctx.input("normalize", "normalization.json").read_text())
         if normalization.get("ground_height_unit") is not None:
             return (*isolate_object(raw, normalization["ground_height_unit"], **options), {"ground": "sparse points"})

@@ -3,7 +3,7 @@ shell; repair; decimate to a face budget keeping vertex colours."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import trimesh
@@ -22,6 +22,8 @@ class IsolationStats:
     ground_faces_removed: int
     faces_removed: int
     cut_at_shell: bool = False  # the object was joined to the background shell and cut from it
+    contact_loops: int = 0  # open loops left where the ground was cut from the object's foot
+    contact_vertices: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # their vertices, on the floor
 
 
 @dataclass
@@ -136,8 +138,8 @@ def ground_remnants(mesh: trimesh.Trimesh, floor_top: float, lift: float = 0.08,
 
 
 def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_radius: float = 0.5,
-                   shell_radius: float = 0.97, ground_band: float = 0.02,
-                   min_fraction: float = 0.01) -> tuple[trimesh.Trimesh, IsolationStats]:
+                   shell_radius: float = 0.97, ground_band: float = 0.02, min_fraction: float = 0.01,
+                   close_bottom: bool = True) -> tuple[trimesh.Trimesh, IsolationStats]:
     """In unit-sphere coordinates (z up): the components near the centre, above the ground.
 
     - faces with all vertices within `ground_band` of the ground plane (or below it) go, the plane
@@ -146,10 +148,13 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_ra
     - components reaching past `shell_radius` (the background shell) go; if that leaves nothing
       (the object is joined to the shell), the mesh is cut at `shell_radius` instead;
     - of the rest, a component is kept when it comes within `centre_radius` of the centre and has at
-      least `min_fraction` of the largest such component's faces (floaters are small or far).
+      least `min_fraction` of the largest such component's faces (floaters are small or far);
+    - with `close_bottom`, the loops the ground cut leaves at the object's foot are lowered onto the
+      floor (`foot_loops`); `repair_and_decimate(fill_vertices=...)` then caps them.
     """
     faces_before = len(mesh.faces)
     ground_removed = 0
+    floor = None
     if ground_height is not None:
         floor = find_floor(mesh, ground_height)
         low = mesh.vertices[:, 2] < floor.height + ground_band
@@ -159,6 +164,8 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_ra
         on_ground |= near_top & (np.abs(mesh.face_normals[:, 2]) > 0.7)
         on_ground |= ground_remnants(mesh, floor.top)
         ground_removed = int(on_ground.sum())
+        seen = on_ground & (mesh.face_normals[:, 2] > 0.9)  # the floor's top, not a slab's underside
+        open_floor = (mesh.triangles_center[seen, :2], mesh.area_faces[seen])
         mesh = mesh.submesh([np.flatnonzero(~on_ground)], append=True) if (~on_ground).any() else trimesh.Trimesh()
     parts = mesh.split(only_watertight=False) if len(mesh.faces) else []
     candidates = _near_centre(parts, centre_radius, shell_radius)
@@ -174,7 +181,40 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_ra
     largest = max(len(part.faces) for part in candidates)
     kept = [part for part in candidates if len(part.faces) >= min_fraction * largest]
     result = trimesh.util.concatenate(kept)
-    return result, IsolationStats(len(parts), len(kept), ground_removed, faces_before - len(result.faces), cut_at_shell)
+    stats = IsolationStats(len(parts), len(kept), ground_removed, faces_before - len(result.faces), cut_at_shell)
+    if close_bottom and floor is not None:
+        loops = foot_loops(result, floor.top + 2 * ground_band, open_floor)
+        if loops:
+            stats.contact_loops, stats.contact_vertices = len(loops), np.concatenate(loops)
+            lowered = result.vertices.copy()
+            lowered[stats.contact_vertices, 2] = floor.height  # the cut band's height, given back
+            result.vertices = lowered
+    return result, stats
+
+
+def foot_loops(mesh: trimesh.Trimesh, below: float, open_floor: tuple[np.ndarray, np.ndarray] | None = None,
+               low_share: float = 0.9, max_open_share: float = 0.25) -> list[np.ndarray]:
+    """The open boundary loops (vertex indices, in order) round the foot of an object standing on
+    the ground: at least `low_share` of their vertices below the height `below`, and with little
+    open floor inside. Cutting the ground away leaves such a loop where the object met it; a hole
+    higher up is not one. `open_floor` (xy centres and areas of the removed ground's upward-facing
+    faces) is floor the cameras saw: a loop holding more than `max_open_share` of its area of it
+    rings a gap under the object (between legs, under a belly), not a foot, and is left open."""
+    from matplotlib.path import Path
+
+    loops = []
+    for curve in mesh.outline().entities if len(mesh.faces) else []:
+        loop = np.asarray(curve.points)
+        if not curve.closed or len(loop) < 4 or (mesh.vertices[loop, 2] < below).mean() < low_share:
+            continue
+        ring = mesh.vertices[loop, :2]
+        area = 0.5 * abs(np.dot(ring[:-1, 0], ring[1:, 1]) - np.dot(ring[1:, 0], ring[:-1, 1]))
+        if open_floor is not None and len(open_floor[0]):
+            inside = Path(ring).contains_points(open_floor[0])
+            if open_floor[1][inside].sum() > max_open_share * area:
+                continue
+        loops.append(np.unique(loop))
+    return loops
 
 
 def _near_centre(parts: list[trimesh.Trimesh], centre_radius: float, shell_radius: float) -> list[trimesh.Trimesh]:
@@ -208,18 +248,30 @@ def transfer_colours(target: trimesh.Trimesh, source: trimesh.Trimesh) -> None:
     target.visual.vertex_colors = colours[nearest]
 
 
-def repair_and_decimate(mesh: trimesh.Trimesh, target_faces: int, smooth_steps: int = 0) -> trimesh.Trimesh:
-    """pymeshlab: duplicates, unreferenced vertices, non-manifold edges, small holes; optional Taubin
-    smoothing; quadric decimation to `target_faces` (if above it); colours carried over."""
+def repair_and_decimate(mesh: trimesh.Trimesh, target_faces: int, smooth_steps: int = 0,
+                        fill_vertices: np.ndarray | None = None) -> trimesh.Trimesh:
+    """pymeshlab: duplicates, unreferenced vertices, non-manifold edges, small holes, and any hole
+    whose boundary passes through `fill_vertices` (the object's cut foot, `IsolationStats`),
+    whatever its size; optional Taubin smoothing; quadric decimation to `target_faces` (if above
+    it); colours carried over."""
     import pymeshlab
 
+    to_fill = np.zeros(len(mesh.vertices))
+    if fill_vertices is not None:
+        to_fill[fill_vertices] = 1.0
     meshset = pymeshlab.MeshSet()
-    meshset.add_mesh(pymeshlab.Mesh(vertex_matrix=mesh.vertices, face_matrix=mesh.faces))
+    meshset.add_mesh(pymeshlab.Mesh(vertex_matrix=mesh.vertices, face_matrix=mesh.faces, v_scalar_array=to_fill))
     meshset.meshing_remove_duplicate_vertices()
     meshset.meshing_remove_duplicate_faces()
     meshset.meshing_remove_unreferenced_vertices()
     meshset.meshing_repair_non_manifold_edges()
     meshset.meshing_close_holes(maxholesize=30)
+    if to_fill.any():  # the quality array travels with the vertices through the repairs above
+        meshset.compute_selection_by_condition_per_vertex(condselect="q > 0.5")
+        meshset.compute_selection_transfer_vertex_to_face(inclusive=False)
+        # The loops lie flat on the floor with the whole object above it: the cap cannot cut the
+        # object, and the self-intersection guard would leave slivers of a loop open.
+        meshset.meshing_close_holes(maxholesize=len(mesh.vertices), selected=True, selfintersection=False)
     meshset.set_selection_none()  # close_holes selects the faces it adds; decimation would then touch only those
     if smooth_steps:
         meshset.apply_coord_taubin_smoothing(stepsmoothnum=smooth_steps)

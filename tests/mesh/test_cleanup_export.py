@@ -177,3 +177,38 @@ def test_a_mesh_with_small_holes_is_still_decimated_to_the_budget():
     mesh.update_faces(np.setdiff1d(np.arange(len(mesh.faces)), [10, 500, 9000]))  # three small holes
     result = repair_and_decimate(mesh, DETAIL_BUDGETS["preview"])
     assert abs(len(result.faces) - DETAIL_BUDGETS["preview"]) <= 0.05 * DETAIL_BUDGETS["preview"]
+
+
+def _open_edges(mesh: trimesh.Trimesh) -> int:
+    return len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1))
+
+
+def test_the_foot_left_open_by_the_ground_cut_is_capped_on_the_floor():
+    body = trimesh.creation.icosphere(subdivisions=5, radius=0.4)  # sunk 0.1 into the ground
+    ground = _floor(-0.3, 1.6).subdivide().subdivide().subdivide()
+    outside = np.linalg.norm(ground.triangles_center[:, :2], axis=1) > 0.4  # inside the body is solid
+    ground.update_faces(outside)
+    kept, stats = isolate_object(trimesh.util.concatenate([ground, body]), ground_height=-0.31)
+    assert stats.contact_loops == 1 and _open_edges(kept) > 0
+    assert np.allclose(kept.vertices[stats.contact_vertices, 2], kept.vertices[:, 2].min())  # lowered onto the floor
+    assert abs(kept.vertices[:, 2].min() - (-0.3)) < 0.01
+    closed = repair_and_decimate(kept, 10_000, fill_vertices=stats.contact_vertices)
+    assert closed.is_watertight
+    cap = (closed.face_normals[:, 2] < -0.99) & (closed.triangles_center[:, 2] < -0.29)
+    footprint = np.pi * (0.4 ** 2 - 0.28 ** 2)  # the sphere's section at the cut, less a margin
+    assert closed.area_faces[cap].sum() > footprint
+    open_foot = repair_and_decimate(*isolate_object(trimesh.util.concatenate([ground, body]), ground_height=-0.31,
+                                                    close_bottom=False)[:1], 10_000)
+    assert not open_foot.is_watertight
+
+
+def test_a_wall_round_open_floor_is_not_capped_over_the_floor_the_cameras_saw():
+    ring = trimesh.creation.annulus(r_min=0.25, r_max=0.3, height=0.4, sections=64)
+    ring.apply_translation([0, 0, -0.3 + 0.2])  # a tube standing on the floor, floor seen inside it
+    ground = _floor(-0.3, 1.6).subdivide().subdivide().subdivide()
+    under_wall = np.abs(np.linalg.norm(ground.triangles_center[:, :2], axis=1) - 0.275) < 0.03
+    ground.update_faces(~under_wall)
+    kept, stats = isolate_object(trimesh.util.concatenate([ground, ring]), ground_height=-0.31)
+    assert len(kept.faces) and stats.contact_loops == 0
+    closed = repair_and_decimate(kept, 10_000, fill_vertices=stats.contact_vertices)
+    assert not ((closed.triangles_center[:, 2] < -0.25) & (np.abs(closed.face_normals[:, 2]) > 0.9)).any()
