@@ -57,8 +57,9 @@ class TrainParams:
     geo_margin: float = setting(1.0, "L_cd/L_global hinge in buffer cells: pulled points nearer the pseudo-surface than this are "
                                      "left to the photometric loss (0: eqs. 7–8 as written; at w_geo 1 that cost the example 1.5 dB of "
                                      "held-out PSNR and 70 % more masked Chamfer, with the numerical gradient).")
-    geo_reverse: float = setting(1.0, "Weight of L_cd's target → pulled-point half (eq. 7: 1; 0: one-sided, each pulled point "
-                                      "goes to its nearest target and no target drags points to itself).")
+    geo_reverse: float = setting(0.0, "Weight of L_cd's target → pulled-point half (eq. 7, bidirectional: 1, as the full preset; "
+                                      "0: one-sided, each pulled point goes to its nearest target). 0 at the CPU budget: "
+                                      "the same held-out PSNR, Noise% and Chamfer on the example and the bunny, 2–3 ms less per step.")
     geo_points: int = setting(1024, "Pulled points x_q and targets x_t per step (each of the two sets).")
     geo_contrast: float = setting(1.0, "δ of the buffer's contrast w' = max(w + δ(w − mean w), 0) before targets are drawn "
                                        "(0: targets follow the averaged weights as they are).")
