@@ -194,7 +194,7 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_ra
 
 def foot_loops(mesh: trimesh.Trimesh, below: float, open_floor: tuple[np.ndarray, np.ndarray] | None = None,
                low_share: float = 0.9, max_open_share: float = 0.25) -> list[np.ndarray]:
-    """The open boundary loops (vertex indices, in order) round the foot of an object standing on
+    """The open boundary loops (their vertex indices) round the foot of an object standing on
     the ground: at least `low_share` of their vertices below the height `below`, and with little
     open floor inside. Cutting the ground away leaves such a loop where the object met it; a hole
     higher up is not one. `open_floor` (xy centres and areas of the removed ground's upward-facing
