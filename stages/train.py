@@ -98,7 +98,7 @@ def train_config(params: TrainParams, native_bfloat16: bool = False) -> TrainCon
 
 class TrainStage(Stage):
     name = "train"
-    version = "6"
+    version = "7"
     summary = "Train the SDF and colour fields with Hi-NeuS (no masks)."
     Params = TrainParams
     inputs = ("normalize",)

@@ -166,10 +166,13 @@ def load_held_out(capture: Path, held_out: list[View], max_side: int, device: to
 
 
 def render_view(fields: Fields, view: View, config: TrainConfig, chunk: int = 2048) -> torch.Tensor:
-    """The view's image as the fields render it (H·W × 3), in chunks of rays."""
+    """The view's image as the fields render it (H·W × 3), in chunks of rays. The sample jitter
+    comes from a generator seeded per view: every evaluation of a model gives the same figure, and
+    two models compared on a view see the same sample offsets."""
+    generator = torch.Generator(view.origins.device).manual_seed(0)
     colors = []
     for o, d in zip(view.origins.split(chunk), view.directions.split(chunk)):
-        colors.append(render_rays(fields, o, d, config.render, 1.0, create_graph=False).color.detach())
+        colors.append(render_rays(fields, o, d, config.render, 1.0, generator, create_graph=False).color.detach())
     return torch.cat(colors)
 
 

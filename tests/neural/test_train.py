@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from capture2mesh.neural.config import FieldConfig, GridConfig, HiNeusConfig, RenderConfig, TrainConfig
-from capture2mesh.neural.train import CHECKPOINT, train
+from capture2mesh.neural.train import CHECKPOINT, evaluate_psnr, load_held_out, train
 
 TINY = TrainConfig(
     steps=6, rays_per_step=64, warmup_steps=2, image_max_side=40, holdout_every=4, psnr_max_side=16,
@@ -48,6 +48,19 @@ def test_training_is_reproducible_and_learns(unit_capture, tmp_path):
     assert first.history[-1]["rgb"] < first.history[0]["rgb"]
     assert first.holdout_views == 6 and first.psnr_holdout is not None and first.psnr_holdout > 5
     assert any("geo_cd" in row for row in first.history)  # Hi-NeuS switched on
+
+
+def test_the_held_out_psnr_of_a_model_is_the_same_at_every_evaluation(unit_capture, tmp_path):
+    from capture2mesh.neural.data import load_views, split_views
+
+    fields, result = train(unit_capture, tmp_path, replace(TINY, holdout_every=0), torch.device("cpu"))
+    _, held_out = split_views(load_views(unit_capture, TINY.image_max_side, torch.device("cpu")), 4)
+    views = load_held_out(unit_capture, held_out, TINY.psnr_max_side, torch.device("cpu"))
+    figures = []
+    for global_seed in (1, 2):  # whatever else drew from torch's global generator before
+        torch.manual_seed(global_seed)
+        figures.append(evaluate_psnr(fields, views, TINY))
+    assert figures[0] == figures[1]
 
 
 def test_a_killed_run_resumes_from_its_last_checkpoint(unit_capture, tmp_path):
