@@ -41,6 +41,10 @@ class TrainParams:
               "surface is sharp that is a tenth (example) to a fifth (DTU 24) of them; 1.13× the samples/s on DTU 24, "
               "held-out PSNR not lower.")
     anneal_steps: int = setting(500, "Cos-anneal length in steps.")
+    inv_s_floor: float = setting(100.0, "A floor under the variance's inv_s, rising geometrically from 20 at step 0 to "
+                                        "this at the last step (0: none, NeuS's free variance). Runs whose inv_s rises never "
+                                        "touch it; on the example, seed 2's sank to 12 and meshed as fog (masked Chamfer "
+                                        "2.04 % of the diagonal), held up by the floor 0.65 %.")
     w_eikonal: float = setting(0.1, "Eikonal loss weight (eq. 11).")
     hi_neus: bool = setting(True, "The Hi-NeuS refinement; false trains the plain backbone (the baseline).")
     buffer_resolution: int = setting(64, "Hi-NeuS grid-buffer resolution (32, 64 or 128).")
@@ -81,6 +85,7 @@ def train_config(params: TrainParams, native_bfloat16: bool = False) -> TrainCon
     return replace(
         base, steps=params.steps, rays_per_step=params.rays_per_step, learning_rate=params.learning_rate,
         w_eikonal=params.w_eikonal, seed=params.seed, image_max_side=params.image_max_side,
+        inv_s_floor_end=params.inv_s_floor,
         model=FieldConfig(backbone=params.backbone, gradient=params.gradient, activation=params.activation,
                           color_precision=precision, grid=GridConfig(
             levels=params.grid_levels, log2_table=params.grid_log2_table,

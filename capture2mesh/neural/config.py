@@ -122,6 +122,10 @@ class TrainConfig:
     rays_per_step: int = 512
     learning_rate: float = 0.01
     variance_learning_rate: float = 0.001
+    inv_s_floor_end: float = 0.0
+    """A floor under inv_s that rises geometrically from its initial value (20) at step 0 to this
+    at the last step (0: none, NeuS's free variance). A run whose inv_s sinks instead of rising
+    keeps a fog-like density that meshes badly; the floor holds it to a sharpening surface."""
     warmup_steps: int = 100
     w_eikonal: float = 0.1
     w_curvature: float = 5e-4

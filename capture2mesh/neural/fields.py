@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
@@ -144,6 +146,7 @@ class Variance(nn.Module):
     def __init__(self, initial: float = 0.3):
         super().__init__()
         self.v = nn.Parameter(torch.tensor(initial))
+        self.initial_inv_s = math.exp(10.0 * initial)
 
     def inv_s(self) -> torch.Tensor:
         return torch.exp(10.0 * self.v).clamp(1e-6, 1e6)

@@ -134,6 +134,10 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
                 f"Training diverged at step {step} (loss {float(loss):.4g}, inv_s {inv_s:.4g}).",
                 "Lower train.learning_rate, or resume from the last checkpoint with --set train.steps=…")
         optimizer.step()
+        if config.inv_s_floor_end > 0:  # projected step: v ≥ log(floor) / 10, as inv_s = exp(10 v)
+            floor = inv_s_floor(step + 1, config, fields.variance.initial_inv_s)
+            with torch.no_grad():
+                fields.variance.v.clamp_(min=math.log(floor) / 10.0)
         terms.update(step=step + 1, loss=loss.detach().item(), inv_s=inv_s,
                      psnr=(-10 * torch.log10(((out.color.detach() - target) ** 2).mean())).item())
         last = terms
@@ -157,6 +161,12 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         {k: round(v, 6) for k, v in last.items() if isinstance(v, float) and k != "color_fraction"},
         fields.variance.inv_s().detach().item(), round(last.get("color_fraction", 1.0), 3), psnr, len(held_out),
         start, history)
+
+
+def inv_s_floor(step: int, config: TrainConfig, initial: float) -> float:
+    """TrainConfig.inv_s_floor_end's floor at `step`: geometric from `initial` to the end value."""
+    progress = min(step / max(config.steps, 1), 1.0)
+    return initial * (config.inv_s_floor_end / initial) ** progress
 
 
 def load_held_out(capture: Path, held_out: list[View], max_side: int, device: torch.device) -> list[View]:

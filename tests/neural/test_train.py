@@ -110,3 +110,14 @@ def test_l_geo_is_off_from_its_stop_step(unit_capture, tmp_path):
     with_geo = [row["step"] for row in history if "geo_cd" in row]
     assert with_geo and max(with_geo) == 6  # logged step = step index + 1: indices 2–5 have it
     assert all("geo_cd" not in row for row in history if row["step"] > 6)
+
+
+def test_the_inv_s_floor_holds_the_variance_to_its_rising_schedule(unit_capture, tmp_path):
+    from capture2mesh.neural.train import inv_s_floor
+
+    config = replace(TINY, inv_s_floor_end=400.0, checkpoint_every=100, log_every=1)
+    _, result = train(unit_capture, tmp_path, config, torch.device("cpu"))
+    for row in result.history:
+        assert row["inv_s"] >= 0.999 * inv_s_floor(row["step"] - 1, config, 20.0)  # read before its own step
+    assert result.inv_s == pytest.approx(400.0, rel=1e-3)  # free, a few steps leave it near its initial 20
+    assert inv_s_floor(0, config, 20.0) == pytest.approx(20.0) and inv_s_floor(3, config, 20.0) == pytest.approx(89.44, rel=1e-3)
