@@ -43,7 +43,7 @@ class TrainParams:
     anneal_steps: int = setting(500, "Cos-anneal length in steps.")
     inv_s_floor: float = setting(100.0, "A floor under the variance's inv_s, rising geometrically from 20 at step 0 to "
                                         "this at the last step (0: none, NeuS's free variance). Runs whose inv_s rises are above "
-                                        "it after a few dozen steps; on the example, seed 2's sank to 12 and meshed as fog (masked Chamfer "
+                                        "it by step 200 (seeds 0, 1 of the example); there, seed 2's sank to 12 and meshed as fog (masked Chamfer "
                                         "2.04 % of the diagonal), held up by the floor 0.65 %.")
     w_eikonal: float = setting(0.1, "Eikonal loss weight (eq. 11).")
     hi_neus: bool = setting(True, "The Hi-NeuS refinement; false trains the plain backbone (the baseline).")
