@@ -154,7 +154,7 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_ra
     """
     faces_before = len(mesh.faces)
     ground_removed = 0
-    floor = None
+    floor, open_floor = None, None
     if ground_height is not None:
         floor = find_floor(mesh, ground_height)
         low = mesh.vertices[:, 2] < floor.height + ground_band
@@ -164,8 +164,9 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_ra
         on_ground |= near_top & (np.abs(mesh.face_normals[:, 2]) > 0.7)
         on_ground |= ground_remnants(mesh, floor.top)
         ground_removed = int(on_ground.sum())
-        seen = on_ground & (mesh.face_normals[:, 2] > 0.9)  # the floor's top, not a slab's underside
-        open_floor = (mesh.triangles_center[seen, :2], mesh.area_faces[seen])
+        if close_bottom:
+            seen = on_ground & (mesh.face_normals[:, 2] > 0.9)  # the floor's top, not a slab's underside
+            open_floor = (mesh.triangles_center[seen, :2], mesh.area_faces[seen])
         mesh = mesh.submesh([np.flatnonzero(~on_ground)], append=True) if (~on_ground).any() else trimesh.Trimesh()
     parts = mesh.split(only_watertight=False) if len(mesh.faces) else []
     candidates = _near_centre(parts, centre_radius, shell_radius)
