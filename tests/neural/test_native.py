@@ -74,19 +74,19 @@ def test_numerical_gradient_trains_the_grid_through_the_eikonal_term():
     assert field.encoding.table.grad is not None and field.encoding.table.grad.abs().sum() > 0
 
 
-def _random_field(activation: str) -> SDFField:
+def _random_field(activation: str, features: int = 2) -> SDFField:
     torch.manual_seed(1)
-    field = SDFField(FieldConfig(gradient="analytic", activation=activation,
-                                 grid=GridConfig(levels=5, log2_table=12, base_resolution=4, max_resolution=96)))
+    field = SDFField(FieldConfig(gradient="analytic", activation=activation, grid=GridConfig(
+        levels=5, features=features, log2_table=12, base_resolution=4, max_resolution=96)))
     with torch.no_grad():
         field.encoding.table.normal_(0, 0.5)
         field.net[-1].weight.normal_(0, 0.3)
     return field
 
 
-@pytest.mark.parametrize("activation", ["relu", "softplus"])
-def test_native_analytic_gradient_equals_autograd_and_so_does_the_eikonal_backward(activation):
-    field = _random_field(activation)
+@pytest.mark.parametrize("activation, features", [("relu", 2), ("softplus", 2), ("relu", 3)])
+def test_native_analytic_gradient_equals_autograd_and_so_does_the_eikonal_backward(activation, features):
+    field = _random_field(activation, features)  # 2 features: the kernels' specialised path; 3: the general one
     x = torch.rand(3000, 3) * 1.6 - 0.8
     native = field.with_derivatives(x)  # the kernel's Jacobian
     reference = field.with_derivatives(x.clone().requires_grad_(True))  # autograd, double backward

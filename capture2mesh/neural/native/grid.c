@@ -13,7 +13,10 @@
  * they are built from per-axis terms (8 adds or XORs, not 8 hashes), and a hashed level whose size
  * is a power of two (always, for GridConfig's tables) wraps with a mask instead of a 64-bit modulo.
  * The low 32 bits of the hash only depend on the low 32 bits of its terms, so uint32 arithmetic
- * gives the PyTorch path's int64 result under a mask below 2^32.
+ * gives the PyTorch path's int64 result under a mask below 2^32. Every kernel runs level by level
+ * (all points of one level, then the next): a level's rows (≤ 512 KiB at the preview sizes) stay in
+ * the core's cache, where a point-by-point order cycles through every level's rows. In training
+ * that took the four kernels from 19 to 13–15 ms per step.
  */
 #include <math.h>
 #include <omp.h>
@@ -60,25 +63,35 @@ static inline void corners_of(const float *p, int resolution, int64_t size, int6
     for (int k = 0; k < 8; k++) c->weight[k] = wx[(k >> 2) & 1] * wy[(k >> 1) & 1] * wz[k & 1];
 }
 
-/* d weight_k / d position (per unit of x in [0, 1)): the trilinear weight's partial derivatives. */
-static inline void slopes_of(const Corners *c, int resolution, float slope[8][3]) {
+/* along[k] = ∇weight_k · g (per unit of x in [0, 1)): how fast corner k's trilinear weight grows
+ * along g. ∂w_k/∂x = ±r w_y w_z (− for the lower corner), likewise for y and z. */
+static inline void weight_slopes_along(const Corners *c, int resolution, const float g[3], float along[8]) {
     float fx = c->frac[0], fy = c->frac[1], fz = c->frac[2], r = (float)resolution;
-    float wx[2] = {1.0f - fx, fx}, wy[2] = {1.0f - fy, fy}, wz[2] = {1.0f - fz, fz}, sign[2] = {-r, r};
+    float wx[2] = {1.0f - fx, fx}, wy[2] = {1.0f - fy, fy}, wz[2] = {1.0f - fz, fz};
+    float gx[2] = {-r * g[0], r * g[0]}, gy[2] = {-r * g[1], r * g[1]}, gz[2] = {-r * g[2], r * g[2]};
     for (int k = 0; k < 8; k++) {
         int a = (k >> 2) & 1, b = (k >> 1) & 1, d = k & 1;
-        slope[k][0] = sign[a] * wy[b] * wz[d];
-        slope[k][1] = sign[b] * wx[a] * wz[d];
-        slope[k][2] = sign[d] * wx[a] * wy[b];
+        along[k] = gx[a] * wy[b] * wz[d] + gy[b] * wx[a] * wz[d] + gz[d] * wx[a] * wy[b];
     }
+}
+
+/* The gradient of the trilinear interpolation of corner values v (per unit of x in [0, 1)): along
+ * each axis, the resolution times the edge differences blended bilinearly over the other two. */
+static inline void trilinear_gradient(const float v[8], const float frac[3], float resolution, float g[3]) {
+    float fx = frac[0], fy = frac[1], fz = frac[2], gx = 1.0f - fx, gy = 1.0f - fy, gz = 1.0f - fz;
+    g[0] = resolution * (gy * (gz * (v[4] - v[0]) + fz * (v[5] - v[1])) + fy * (gz * (v[6] - v[2]) + fz * (v[7] - v[3])));
+    g[1] = resolution * (gx * (gz * (v[2] - v[0]) + fz * (v[3] - v[1])) + fx * (gz * (v[6] - v[4]) + fz * (v[7] - v[5])));
+    g[2] = resolution * (gx * (gy * (v[1] - v[0]) + fy * (v[3] - v[2])) + fx * (gy * (v[5] - v[4]) + fy * (v[7] - v[6])));
 }
 
 void grid_forward(const float *x, int64_t n, const float *table, int features, int levels,
                   const int32_t *resolution, const int64_t *offset, const int64_t *size, const uint8_t *dense,
                   float *out, int threads) {
-#pragma omp parallel for schedule(static) num_threads(threads)
-    for (int64_t i = 0; i < n; i++) {
+#pragma omp parallel num_threads(threads)
+    for (int l = 0; l < levels; l++) { /* level-major: each level's rows stay in the core's cache */
         Corners c;
-        for (int l = 0; l < levels; l++) {
+#pragma omp for schedule(static) nowait
+        for (int64_t i = 0; i < n; i++) {
             float *o = out + (i * levels + l) * features;
             corners_of(x + 3 * i, resolution[l], size[l], offset[l], dense[l], &c);
             if (features == 2) {
@@ -121,26 +134,28 @@ void grid_backward(const float *x, int64_t n, const float *grad_out, int feature
 
 /* ∂/∂x of Σ_j s[i, j] out[i, j]: the encoding's Jacobian, transposed, applied to s (N × L·F),
  * written as grad_x[i·3 + d]. For analytic ∇f, s is ∂MLP/∂encoding. The Jacobian itself (L·F × 3
- * per point) is never stored: each corner adds its weight's slope times its row's dot with s. */
+ * per point) is never stored: each corner adds its weight's slope times its row's dot with s.
+ * Level-major as grid_forward; a static schedule gives each thread the same points at every
+ * level, so a thread only ever adds to its own points' grad_x. */
 void grid_input_gradient(const float *x, int64_t n, const float *table, int features, int levels,
                          const int32_t *resolution, const int64_t *offset, const int64_t *size,
                          const uint8_t *dense, const float *s, float *grad_x, int threads) {
-#pragma omp parallel for schedule(static) num_threads(threads)
-    for (int64_t i = 0; i < n; i++) {
+#pragma omp parallel num_threads(threads)
+    for (int l = 0; l < levels; l++) {
         Corners c;
-        float slope[8][3], g[3] = {0.0f, 0.0f, 0.0f};
-        for (int l = 0; l < levels; l++) {
+#pragma omp for schedule(static) nowait
+        for (int64_t i = 0; i < n; i++) {
             const float *sl = s + (i * levels + l) * features;
+            float dot[8], g[3];
             corners_of(x + 3 * i, resolution[l], size[l], offset[l], dense[l], &c);
-            slopes_of(&c, resolution[l], slope);
             for (int k = 0; k < 8; k++) {
                 const float *row = table + c.index[k] * features;
-                float dot = 0.0f;
-                for (int f = 0; f < features; f++) dot += sl[f] * row[f];
-                for (int d = 0; d < 3; d++) g[d] += slope[k][d] * dot;
+                dot[k] = 0.0f;
+                for (int f = 0; f < features; f++) dot[k] += sl[f] * row[f];
             }
+            trilinear_gradient(dot, c.frac, (float)resolution[l], g);
+            for (int d = 0; d < 3; d++) grad_x[3 * i + d] = l ? grad_x[3 * i + d] + g[d] : g[d];
         }
-        for (int d = 0; d < 3; d++) grad_x[3 * i + d] = g[d];
     }
 }
 
@@ -154,32 +169,30 @@ void grid_input_gradient_backward(const float *x, int64_t n, const float *table,
 #pragma omp parallel for schedule(dynamic, 1) num_threads(threads)
     for (int l = 0; l < levels; l++) {
         Corners c;
-        float slope[8][3];
+        float along[8];
         for (int64_t i = 0; i < n; i++) {
             const float *gi = g + 3 * i, *sl = s + (i * levels + l) * features;
             float *gs = grad_s + (i * levels + l) * features;
             corners_of(x + 3 * i, resolution[l], size[l], offset[l], dense[l], &c);
-            slopes_of(&c, resolution[l], slope);
+            weight_slopes_along(&c, resolution[l], gi, along);
             if (features == 2) { /* the default: both features in registers */
                 float s0 = sl[0], s1 = sl[1], a0 = 0.0f, a1 = 0.0f;
                 for (int k = 0; k < 8; k++) {
-                    float along = slope[k][0] * gi[0] + slope[k][1] * gi[1] + slope[k][2] * gi[2];
                     const float *row = table + c.index[k] * 2;
                     float *grad_row = grad_table + c.index[k] * 2;
-                    a0 += along * row[0], a1 += along * row[1];
-                    grad_row[0] += along * s0, grad_row[1] += along * s1;
+                    a0 += along[k] * row[0], a1 += along[k] * row[1];
+                    grad_row[0] += along[k] * s0, grad_row[1] += along[k] * s1;
                 }
                 gs[0] = a0, gs[1] = a1;
                 continue;
             }
             memset(gs, 0, sizeof(float) * features);
             for (int k = 0; k < 8; k++) {
-                float along = slope[k][0] * gi[0] + slope[k][1] * gi[1] + slope[k][2] * gi[2];
                 const float *row = table + c.index[k] * features;
                 float *grad_row = grad_table + c.index[k] * features;
                 for (int f = 0; f < features; f++) {
-                    gs[f] += along * row[f];
-                    grad_row[f] += along * sl[f];
+                    gs[f] += along[k] * row[f];
+                    grad_row[f] += along[k] * sl[f];
                 }
             }
         }
