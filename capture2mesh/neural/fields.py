@@ -9,6 +9,7 @@ from torch import nn
 
 from capture2mesh.neural.config import FieldConfig
 from capture2mesh.neural.encodings import FrequencyEncoding, GridEncoding
+from capture2mesh.neural.relu_mlp import relu_mlp_with_slope
 
 
 def mlp(inputs: int, hidden: int, layers: int, outputs: int, activation: str = "softplus") -> nn.Sequential:
@@ -76,16 +77,20 @@ class SDFField(nn.Module):
     def _analytic_native(self, x: torch.Tensor, create_graph: bool):
         """Exact ∇f with the grid's share from the compiled kernel, by the chain rule:
         ∇f = ∂MLP/∂x + ½ J_gridᵀ ∂MLP/∂encoding (grid coordinates are (x + 1)/2) + x/|x|.
-        Only the small MLP is differentiated twice; None where the kernel cannot serve."""
+        Only the small MLP is differentiated twice (for ReLU, by relu_mlp's single node); None where
+        the kernel cannot serve."""
         grid_x = ((x + 1) / 2).clamp(0, 1 - 1e-6)
         if not self.encoding.serves_natively(grid_x):
             return None
         with torch.enable_grad():
             net_input = torch.cat([x, self.encoding(grid_x)], dim=-1)
-            if not net_input.requires_grad:
-                net_input.requires_grad_(True)
-            out = self.net(net_input)
-            slope = torch.autograd.grad(out[:, 0].sum(), net_input, create_graph=create_graph)[0]
+            if self.config.activation == "relu":  # ∂MLP/∂input and its backward in one node, no double backward
+                out, slope = relu_mlp_with_slope(self.net, net_input)
+            else:
+                if not net_input.requires_grad:
+                    net_input.requires_grad_(True)
+                out = self.net(net_input)
+                slope = torch.autograd.grad(out[:, 0].sum(), net_input, create_graph=create_graph)[0]
             grid_share = self.encoding.native_input_gradient(grid_x, slope[:, 3:])
         radial = x / x.norm(dim=-1, keepdim=True).clamp_min(1e-12)
         gradient = slope[:, :3] + 0.5 * grid_share + radial
