@@ -99,7 +99,7 @@ def pull(points: torch.Tensor, sdf: torch.Tensor, gradients: torch.Tensor, detac
     return points - sdf[:, None] * direction
 
 
-def nearest(a: torch.Tensor, b: torch.Tensor, chunk: int = 4096) -> torch.Tensor:
+def nearest(a: torch.Tensor, b: torch.Tensor, chunk: int = 512) -> torch.Tensor:
     """For each point of a, the squared distance to its nearest point of b (chunked). The match is
     found without gradients; the distance to it is then differentiable in both (cdist's own
     backward is slow on the CPU). A row-wise min: on the CPU, min over rows was 10× slower."""
