@@ -28,6 +28,9 @@ from capture2mesh.synthetic.render import ExampleSpec, render_example
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 MESHES = {"duck": SHARED / "meshes" / "duck" / "duck.obj", "bunny": SHARED / "meshes" / "bunny" / "StanfordBunny.ply"}
 VARIANTS = {"plain (ngp)": {"hi_neus": "false"}, "Hi-NeuS (ngp)": {"hi_neus": "true"}}
+EXTRA_SEEDS = (1, 2)
+"""The example is also trained with these seeds (same frames and poses): single runs of one seed
+differed by up to 1.3 dB of held-out PSNR, more than the methods do."""
 # The paper's Table 1 (DTU, NeuS backbone): Noise%, PSNR, unmasked and masked CD (mm).
 PAPER = {
     "dtu_scan24": {"NeuS": (40.75, 25.82, 1.59, 0.93), "Hi-NeuS(NeuS)": (34.02, 26.24, 0.96, 0.77)},
@@ -85,22 +88,23 @@ def _training(outcomes: dict, work: Path, masks: Path | None = None) -> dict:
             "psnr_masked_db": psnr["psnr_masked"]}
 
 
-def synthetic_rows(scene: str, capture: Path, work: Path, train: dict[str, str]) -> list[dict]:
+def synthetic_rows(scene: str, capture: Path, work: Path, train: dict[str, str], export: bool = True) -> list[dict]:
+    """Both methods on a rendered capture: raw-mesh figures and, with `export`, the exported mesh's."""
     rows = []
     for label, variant in VARIANTS.items():
-        seconds, outcomes = _run(capture / "video.mp4", work, {**train, **variant})
+        seconds, outcomes = _run(capture / "video.mp4", work, {**train, **variant}, until=None if export else "extract")
         transforms = outcomes["normalize"].folder / "transforms.json"
         raw = grade(trimesh.load(outcomes["extract"].folder / "raw.ply", process=False), capture, transforms)
-        cleaned = grade(trimesh.load(outcomes["cleanup"].folder / "mesh.ply", process=False), capture, transforms)
-        rows.append({"benchmark": f"{scene}: {label}", "seconds": round(seconds, 1), **_training(outcomes, work, capture / "masks"),
-                     "unmasked_cd_pct_diag": raw["unmasked_chamfer_pct_diagonal"],
-                     "masked_cd_pct_diag": raw["masked_chamfer_pct_diagonal"],
-                     "noise_pct_raw": raw["noise_percent"], "raw_faces": raw["faces"],
-                     "export_noise_pct": cleaned["noise_percent"],
-                     "export_completeness_1pct": cleaned["completeness_1pct"],
-                     "export_completeness_seen_1pct": cleaned["completeness_seen_1pct"],
-                     "export_masked_cd_pct_diag": cleaned["masked_chamfer_pct_diagonal"],
-                     "export_faces": cleaned["faces"]})
+        row = {"benchmark": f"{scene}: {label}", "seconds": round(seconds, 1), **_training(outcomes, work, capture / "masks"),
+               "unmasked_cd_pct_diag": raw["unmasked_chamfer_pct_diagonal"],
+               "masked_cd_pct_diag": raw["masked_chamfer_pct_diagonal"],
+               "noise_pct_raw": raw["noise_percent"], "raw_faces": raw["faces"]}
+        if export:
+            cleaned = grade(trimesh.load(outcomes["cleanup"].folder / "mesh.ply", process=False), capture, transforms)
+            row.update(export_noise_pct=cleaned["noise_percent"], export_completeness_1pct=cleaned["completeness_1pct"],
+                       export_completeness_seen_1pct=cleaned["completeness_seen_1pct"],
+                       export_masked_cd_pct_diag=cleaned["masked_chamfer_pct_diagonal"], export_faces=cleaned["faces"])
+        rows.append(row)
     if scene == "example":
         rows.append(extraction_row(outcomes))
     return rows
@@ -154,6 +158,9 @@ def run_suite(tmp: Path, quick: bool) -> list[dict]:
     rows = _guarded("example", lambda: synthetic_rows("example", example, tmp / "work-quality-example", train))
     if quick:
         return rows
+    for seed in EXTRA_SEEDS:  # one seed decides as much as the method (raw mesh only: the figures of #6)
+        rows += _guarded(f"example, seed {seed}", lambda: synthetic_rows(
+            f"example, seed {seed}", example, tmp / "work-quality-example", {**train, "seed": str(seed)}, export=False))
     for name, mesh in MESHES.items():
         if mesh.exists():
             capture = tmp / f"quality-{name}"

@@ -122,7 +122,7 @@ def main() -> None:
     for row in rows + [r for r in quality_rows if "extraction" in r["benchmark"]]:
         details = ", ".join(f"{k}={v}" for k, v in row.items() if k not in ("benchmark", "seconds"))
         lines.append(f"| {row['benchmark']} | {row['seconds']} | {details} |")
-    lines += _quality_table(quality_rows)
+    lines += _quality_table(quality_rows) + _seed_table(quality_rows)
     (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
@@ -150,6 +150,32 @@ def _quality_table(rows: list[dict]) -> list[str]:
                 cells = {"psnr_masked_db": values["psnr"], "noise_pct_raw": values["noise_pct"]}
                 lines.append(f"| {row['benchmark'].split(':')[0]}: paper, {method} | "
                              + " | ".join(str(cells.get(key, "")) for _, key in QUALITY_COLUMNS) + " |")
+    return lines
+
+
+def _seed_table(rows: list[dict]) -> list[str]:
+    """The example over its seeds: #6's figure 3 (Hi-NeuS vs plain: Noise% ≥ 30 % lower, unmasked
+    CD lower, PSNR not lower) checked per seed, and the means."""
+    by_seed: dict[str, dict[str, dict]] = {}
+    for row in rows:
+        scene, _, method = row["benchmark"].partition(": ")
+        if scene.startswith("example") and "error" not in row and "psnr_holdout_db" in row:
+            seed = scene.partition("seed ")[2] or "0"
+            by_seed.setdefault(seed, {})["hi" if "Hi-NeuS" in method else "plain"] = row
+    complete = {seed: pair for seed, pair in sorted(by_seed.items()) if len(pair) == 2}
+    if len(complete) < 2:
+        return []
+    lines = ["", "## The example over seeds (raw mesh; #6 figure 3 per seed)", "",
+             "| seed | PSNR plain → Hi-NeuS | Noise% plain → Hi-NeuS | unmasked CD plain → Hi-NeuS | masked CD plain → Hi-NeuS | figure 3 |",
+             "|---|---|---|---|---|---|"]
+    keys = ("psnr_holdout_db", "noise_pct_raw", "unmasked_cd_pct_diag", "masked_cd_pct_diag")
+    for seed, pair in complete.items():
+        plain, hi = pair["plain"], pair["hi"]
+        holds = (hi["noise_pct_raw"] <= 0.7 * plain["noise_pct_raw"] and hi["unmasked_cd_pct_diag"] < plain["unmasked_cd_pct_diag"]
+                 and hi["psnr_holdout_db"] >= plain["psnr_holdout_db"])
+        lines.append(f"| {seed} | " + " | ".join(f"{plain[k]} → {hi[k]}" for k in keys) + f" | {'holds' if holds else 'fails'} |")
+    mean = {m: {k: round(sum(pair[m][k] for pair in complete.values()) / len(complete), 3) for k in keys} for m in ("plain", "hi")}
+    lines.append("| mean | " + " | ".join(f"{mean['plain'][k]} → {mean['hi'][k]}" for k in keys) + " | |")
     return lines
 
 
