@@ -77,8 +77,9 @@ class SDFField(nn.Module):
     def _analytic_native(self, x: torch.Tensor, create_graph: bool):
         """Exact ∇f with the grid's share from the compiled kernel, by the chain rule:
         ∇f = ∂MLP/∂x + ½ J_gridᵀ ∂MLP/∂encoding (grid coordinates are (x + 1)/2) + x/|x|.
-        Only the small MLP is differentiated twice (for ReLU, by relu_mlp's single node); None where
-        the kernel cannot serve."""
+        The eikonal term differentiates the MLP's input gradient once more: for ReLU inside
+        relu_mlp's single node, else by autograd's double backward. None where the kernel cannot
+        serve."""
         grid_x = ((x + 1) / 2).clamp(0, 1 - 1e-6)
         if not self.encoding.serves_natively(grid_x):
             return None

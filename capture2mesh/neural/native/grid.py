@@ -20,7 +20,7 @@ import torch
 SOURCE = Path(__file__).with_name("grid.c")
 FLAGS = ("-O3", "-fPIC", "-shared", "-fopenmp", "-std=c99")
 TUNED = ("-march=native",)
-"""Tried first: the kernels 10–20 % faster with this CPU's vector units. The library is cached
+"""Tried first: the kernels ran 10–20 % faster here with the CPU's own vector units. The library is cached
 under this CPU's identity, so a cache shared with another CPU never loads it there."""
 _lock = threading.Lock()
 _loaded: dict[str, object] = {}
