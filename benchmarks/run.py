@@ -7,7 +7,8 @@ the date. Measures what exists today:
 - the same on the shared watch photos (real iPhone photos; target: ≥ 90 % posed, < 1 px, < 3 min);
 - Debian's COLMAP 3.8 CLI on the same frames, side by side with our poses stage;
 - quality.py: plain backbone vs Hi-NeuS on the example, duck, bunny and DTU 24/37 (the paper's
-  Table 1 columns), with training speed, held-out PSNR, peak memory, exported-mesh Noise%.
+  Table 1 columns), with training speed, held-out PSNR, peak memory, exported-mesh Noise%;
+- throughput.py: training samples/s of both methods from interleaved short runs (medians).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from rich.console import Console
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import colmap_cli  # noqa: E402
 import quality  # noqa: E402
+import throughput  # noqa: E402
 
 from capture2mesh.capture.alignment import pose_errors  # noqa: E402
 from capture2mesh.engine.pipeline import load_preset  # noqa: E402
@@ -75,8 +77,13 @@ def _poses_row(label: str, seconds: float, outcomes: dict, colmap: dict | None) 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="A smaller example, no real photos, no COLMAP CLI.")
+    parser.add_argument("--throughput", type=Path, metavar="CAPTURE",
+                        help="Only the training-throughput rows, on this normalize stage folder.")
     args = parser.parse_args()
     commit = _commit()  # at the start: the code that runs, even if the tree moves on meanwhile
+    if args.throughput:
+        _write_results(commit, "-throughput", throughput.throughput_rows(args.throughput), [])
+        return
     spec = ExampleSpec(frames=30, width=240, height=180) if args.quick else ExampleSpec()
     rows = []
     with tempfile.TemporaryDirectory() as folder:
@@ -86,6 +93,7 @@ def main() -> None:
         rows.append({"benchmark": "example render", "seconds": round(time.perf_counter() - start, 2),
                      "frames": spec.frames, "size": f"{spec.width}x{spec.height}", "target": "< 60 s"})
         seconds, outcomes = _pipeline(tmp / "example" / "video.mp4", tmp / "work-example")
+        example_capture = outcomes["normalize"].folder
         frames_dir = outcomes["frames"].folder / "images"
         colmap = None if args.quick or not colmap_cli.available() else \
             colmap_cli.run_colmap(frames_dir, tmp / "colmap-example", exhaustive=False)
@@ -103,6 +111,11 @@ def main() -> None:
             rows.append(_poses_row("watch photos → normalize", seconds, outcomes, colmap)
                         | {"target": "≥ 90 % posed, < 1 px, < 180 s"})
         quality_rows = quality.run_suite(tmp, args.quick)
+        rows += throughput.throughput_rows(example_capture, steps=60 if args.quick else 200, repeats=1 if args.quick else 5)
+    _write_results(commit, "-quick" if args.quick else "", rows, quality_rows)
+
+
+def _write_results(commit: str, suffix: str, rows: list[dict], quality_rows: list[dict]) -> None:
     result = {
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "host": socket.gethostname(),
@@ -114,7 +127,7 @@ def main() -> None:
         "quality": quality_rows,
     }
     RESULTS.mkdir(parents=True, exist_ok=True)
-    stem = f"{time.strftime('%Y-%m-%d')}-{socket.gethostname()}{'-quick' if args.quick else ''}"
+    stem = f"{time.strftime('%Y-%m-%d')}-{socket.gethostname()}{suffix}"
     (RESULTS / f"{stem}.json").write_text(json.dumps(result, indent=2, default=str) + "\n")
     lines = [f"# Benchmarks {result['date']}", "", f"- machine: {result['machine']}",
              f"- commit: {result['commit']}", f"- command: `{result['command']}`", "",
@@ -122,7 +135,8 @@ def main() -> None:
     for row in rows + [r for r in quality_rows if "extraction" in r["benchmark"]]:
         details = ", ".join(f"{k}={v}" for k, v in row.items() if k not in ("benchmark", "seconds"))
         lines.append(f"| {row['benchmark']} | {row['seconds']} | {details} |")
-    lines += _quality_table(quality_rows) + _seed_table(quality_rows)
+    if quality_rows:
+        lines += _quality_table(quality_rows) + _seed_table(quality_rows)
     (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -1,0 +1,88 @@
+"""Training throughput of the preview preset, plain backbone vs Hi-NeuS, measured side by side.
+
+A full training's samples/s (the train stage's manifest) is one number per run, and this VM's
+speed drifts by up to 2× within minutes. Here short runs of both methods alternate, each in its
+own process, and each gives its median step time after a warm-up: the median over the repeats
+is the figure. L_geo is on from step 0, so every Hi-NeuS step pays for the whole add-on (in the
+preset it is on for the last three quarters of the steps).
+
+    python benchmarks/throughput.py CAPTURE [--steps 200] [--repeats 5]   # CAPTURE: a normalize folder
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+WARMUP = 20
+
+
+def _one_run(capture: Path, steps: int, hi_neus: bool) -> dict:
+    """Median step time of one training run in this process (the child's side)."""
+    import tempfile
+    from dataclasses import replace
+
+    import torch
+
+    from capture2mesh.neural.device import flush_denormals
+    from capture2mesh.neural.train import train
+    from stages.train import TrainParams, train_config
+
+    params = TrainParams(steps=steps, hi_neus=hi_neus, geo_start=0)
+    config = replace(train_config(params), preview_every=0, checkpoint_every=10 ** 9, holdout_every=0,
+                     log_every=10 ** 9)
+    times, last = [], [time.perf_counter()]
+
+    def on_step(step: int, terms: dict) -> None:
+        now = time.perf_counter()
+        times.append(now - last[0])
+        last[0] = now
+
+    with flush_denormals(torch.device("cpu")), tempfile.TemporaryDirectory() as folder:
+        train(capture, Path(folder), config, torch.device("cpu"), on_step)
+    step = statistics.median(times[WARMUP:])
+    samples = params.rays_per_step * (params.coarse_samples + params.fine_samples)
+    return {"step_ms": round(step * 1000, 2), "samples_per_s": round(samples / step)}
+
+
+def throughput_rows(capture: Path, steps: int = 200, repeats: int = 5) -> list[dict]:
+    """Interleaved runs (plain, Hi-NeuS, then Hi-NeuS, plain, …), one process each."""
+    runs: dict[bool, list[dict]] = {False: [], True: []}
+    for repeat in range(repeats):
+        for hi_neus in ((False, True) if repeat % 2 == 0 else (True, False)):
+            child = subprocess.run([sys.executable, __file__, str(capture), "--steps", str(steps), "--child",
+                                    "hi" if hi_neus else "plain"], capture_output=True, text=True, check=True)
+            runs[hi_neus].append(json.loads(child.stdout.strip().splitlines()[-1]))
+    rows = []
+    for hi_neus, results in runs.items():
+        rates = sorted(r["samples_per_s"] for r in results)
+        rows.append({"benchmark": f"throughput: {'Hi-NeuS' if hi_neus else 'plain'} (ngp)", "seconds": None,
+                     "samples_per_s": int(statistics.median(rates)), "runs": rates,
+                     "step_ms": statistics.median(r["step_ms"] for r in results),
+                     "how": f"median of {repeats} interleaved runs of {steps} steps, L_geo on from step 0",
+                     "target": "≥ 400000"})
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("capture", type=Path, help="a normalize stage folder (transforms.json, images/)")
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--child", choices=("plain", "hi"), help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        print(json.dumps(_one_run(args.capture, args.steps, args.child == "hi")))
+        return
+    for row in throughput_rows(args.capture, args.steps, args.repeats):
+        print(json.dumps(row))
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    main()
