@@ -29,8 +29,8 @@ SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 MESHES = {"duck": SHARED / "meshes" / "duck" / "duck.obj", "bunny": SHARED / "meshes" / "bunny" / "StanfordBunny.ply"}
 VARIANTS = {"plain (ngp)": {"hi_neus": "false"}, "Hi-NeuS (ngp)": {"hi_neus": "true"}}
 EXTRA_SEEDS = (1, 2)
-"""The example is also trained with these seeds (same frames and poses): single runs of one seed
-differed by up to 1.3 dB of held-out PSNR, more than the methods do."""
+"""The example is also trained with these seeds (same frames and poses): in the bench of 955862a the
+plain backbone's held-out PSNR ranged over 1.5 dB across seeds 0–2, more than the methods differ."""
 # The paper's Table 1 (DTU, NeuS backbone): Noise%, PSNR, unmasked and masked CD (mm).
 PAPER = {
     "dtu_scan24": {"NeuS": (40.75, 25.82, 1.59, 0.93), "Hi-NeuS(NeuS)": (34.02, 26.24, 0.96, 0.77)},

@@ -45,7 +45,7 @@ def _one_run(capture: Path, steps: int, hi_neus: bool) -> dict:
 
     with flush_denormals(torch.device("cpu")), tempfile.TemporaryDirectory() as folder:
         train(capture, Path(folder), config, torch.device("cpu"), on_step)
-    step = statistics.median(times[WARMUP:])
+    step = statistics.median(times[min(WARMUP, len(times) // 2):])
     samples = params.rays_per_step * (params.coarse_samples + params.fine_samples)
     return {"step_ms": round(step * 1000, 2), "samples_per_s": round(samples / step)}
 
