@@ -10,6 +10,7 @@ import torch
 
 from capture2mesh.neural.config import HiNeusConfig
 from capture2mesh.neural.fields import SDFField
+from capture2mesh.neural.native import grid as native_grid
 
 
 @dataclass
@@ -29,7 +30,7 @@ def cell_index(points: torch.Tensor, resolution: int) -> tuple[torch.Tensor, tor
 
 
 class GridBuffer:
-    """Accumulates Σ w, Σ f and hit counts per cell of [−1, 1]³ with index_add_."""
+    """Accumulates Σ w, Σ f and hit counts per cell of [−1, 1]³ (the compiled kernel on the CPU, else index_add_)."""
 
     def __init__(self, resolution: int, device: torch.device):
         self.resolution = resolution
@@ -40,10 +41,16 @@ class GridBuffer:
 
     @torch.no_grad()
     def record(self, points: torch.Tensor, weights: torch.Tensor, sdf: torch.Tensor) -> None:
-        index, inside = cell_index(points.reshape(-1, 3), self.resolution)
+        points, weights, sdf = points.reshape(-1, 3), weights.reshape(-1), sdf.reshape(-1)
+        kernel = native_grid.load() if points.device.type == "cpu" else None
+        if kernel is not None:  # one pass in C, 0.16 ms; the PyTorch path below took 0.5–1.5 ms per step
+            kernel.buffer_record(*(t.float().contiguous() for t in (points, weights, sdf)), self.resolution,
+                                 self.weight_sum, self.sdf_sum, self.hits)
+            return
+        index, inside = cell_index(points, self.resolution)
         counted = inside.to(self.hits.dtype)  # a point outside adds 0 to its clamped cell (no boolean gather)
-        self.weight_sum.index_add_(0, index, weights.reshape(-1).float() * counted)
-        self.sdf_sum.index_add_(0, index, sdf.reshape(-1).float() * counted)
+        self.weight_sum.index_add_(0, index, weights.float() * counted)
+        self.sdf_sum.index_add_(0, index, sdf.float() * counted)
         self.hits.index_add_(0, index, counted)
 
     def refresh(self) -> BufferState:

@@ -61,6 +61,24 @@ def test_buffer_averages_per_cell_over_hits():
     assert int(state.valid.sum()) == 2 and buffer.hits.sum().item() == 0  # refreshed: empty again
 
 
+def test_the_compiled_buffer_record_sums_as_the_pytorch_path(monkeypatch):
+    from capture2mesh.neural.native import grid as native_grid
+
+    assert native_grid.load() is not None, native_grid.load_error()
+    generator = torch.Generator().manual_seed(0)
+    points = torch.rand(512, 40, 3, generator=generator) * 2.4 - 1.2  # a fifth of them outside the cube
+    weights, sdf = torch.rand(512, 40, generator=generator), torch.randn(512, 40, generator=generator)
+    compiled = hi_neus.GridBuffer(16, torch.device("cpu"))
+    compiled.record(points, weights, sdf)
+    monkeypatch.setattr(native_grid, "load", lambda: None)
+    reference = hi_neus.GridBuffer(16, torch.device("cpu"))
+    reference.record(points, weights, sdf)
+    assert 0 < compiled.hits.sum() < points.shape[0] * points.shape[1]
+    for mine, theirs in ((compiled.weight_sum, reference.weight_sum), (compiled.sdf_sum, reference.sdf_sum),
+                         (compiled.hits, reference.hits)):
+        torch.testing.assert_close(mine, theirs, atol=1e-5, rtol=1e-5)
+
+
 def test_contrast_and_resampling_follow_the_weights():
     weights = torch.tensor([0.1, 0.5, 0.9, 0.0])
     valid = torch.tensor([True, True, True, False])

@@ -198,3 +198,25 @@ void grid_input_gradient_backward(const float *x, int64_t n, const float *table,
         }
     }
 }
+
+/* The Hi-NeuS grid buffer's accumulation (hi_neus.GridBuffer.record): each sample inside [−1, 1]³
+ * adds its weight, its SDF and one hit to the sums of its cell of the R³ grid, the cell index
+ * cx + R (cy + R cz) as hi_neus.cell_index computes it; samples outside add nothing. One thread:
+ * samples of one ray share cells, so threads would contend for the same sums. */
+void grid_buffer_record(const float *points, const float *weights, const float *sdf, int64_t n, int resolution,
+                        float *weight_sum, float *sdf_sum, float *hits) {
+    const float half = 0.5f * (float)resolution;
+    for (int64_t i = 0; i < n; i++) {
+        const float *p = points + 3 * i;
+        if (!(fabsf(p[0]) < 1.0f && fabsf(p[1]) < 1.0f && fabsf(p[2]) < 1.0f)) continue;
+        int64_t cell[3];
+        for (int d = 0; d < 3; d++) {
+            int64_t c = (int64_t)((p[d] + 1.0f) * half);
+            cell[d] = c < resolution ? c : resolution - 1;
+        }
+        int64_t index = cell[0] + resolution * (cell[1] + resolution * cell[2]);
+        weight_sum[index] += weights[i];
+        sdf_sum[index] += sdf[i];
+        hits[index] += 1.0f;
+    }
+}

@@ -93,6 +93,7 @@ class GridKernel:
             "grid_input_gradient": layout + [pointer, pointer, count],
             "grid_input_gradient_backward": layout + [pointer, pointer, pointer, pointer, count],
         }
+        signatures["grid_buffer_record"] = [pointer, pointer, pointer, size, count, pointer, pointer, pointer]
         for name, arguments in signatures.items():
             getattr(library, name).argtypes = arguments
             getattr(library, name).restype = None
@@ -131,6 +132,14 @@ class GridKernel:
             _pointer(x), len(x), _pointer(table), *self._layout(meta), _pointer(s), _pointer(grad),
             _pointer(grad_s), _pointer(grad_table), torch.get_num_threads())
         return grad_table, grad_s
+
+
+    def buffer_record(self, points: torch.Tensor, weights: torch.Tensor, sdf: torch.Tensor, resolution: int,
+                      weight_sum: torch.Tensor, sdf_sum: torch.Tensor, hits: torch.Tensor) -> None:
+        """Adds each sample's weight, SDF and one hit to its cell's sums (hi_neus.GridBuffer.record):
+        all CPU float32; points N × 3, weights and sdf N, the sums R³, contiguous."""
+        self._library.grid_buffer_record(_pointer(points), _pointer(weights), _pointer(sdf), len(points), resolution,
+                                         _pointer(weight_sum), _pointer(sdf_sum), _pointer(hits))
 
 
 class GridMeta:
