@@ -136,7 +136,7 @@ def _write_results(commit: str, suffix: str, rows: list[dict], quality_rows: lis
         details = ", ".join(f"{k}={v}" for k, v in row.items() if k not in ("benchmark", "seconds"))
         lines.append(f"| {row['benchmark']} | {row['seconds']} | {details} |")
     if quality_rows:
-        lines += _quality_table(quality_rows) + _seed_table(quality_rows)
+        lines += _quality_table(quality_rows) + _figure3_table(quality_rows)
     (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
@@ -167,29 +167,40 @@ def _quality_table(rows: list[dict]) -> list[str]:
     return lines
 
 
-def _seed_table(rows: list[dict]) -> list[str]:
-    """The example over its seeds: #6's figure 3 (Hi-NeuS vs plain: Noise% ≥ 30 % lower, unmasked
-    CD lower, PSNR not lower) checked per seed, and the means."""
-    by_seed: dict[str, dict[str, dict]] = {}
+def _figure3_table(rows: list[dict]) -> list[str]:
+    """#6's figure 3 (Hi-NeuS vs plain, same budget and seed: Noise% ≥ 30 % lower, unmasked CD
+    lower, PSNR not lower) per scene and seed, on the raw mesh, with the example's means over its
+    seeds. PSNR is judged twice: over the whole held-out frame, and over the object's pixels (the
+    paper's protocol, its sec. 4: "PSNR on all masked parts of images")."""
+    pairs: dict[str, dict[str, dict]] = {}
     for row in rows:
         scene, _, method = row["benchmark"].partition(": ")
-        if scene.startswith("example") and "error" not in row and "psnr_holdout_db" in row:
-            seed = scene.partition("seed ")[2] or "0"
-            by_seed.setdefault(seed, {})["hi" if "Hi-NeuS" in method else "plain"] = row
-    complete = {seed: pair for seed, pair in sorted(by_seed.items()) if len(pair) == 2}
-    if len(complete) < 2:
+        if "error" not in row and row.get("unmasked_cd_pct_diag") not in (None, ""):
+            pairs.setdefault(scene, {})["hi" if "Hi-NeuS" in method else "plain"] = row
+    complete = {scene: pair for scene, pair in pairs.items() if len(pair) == 2}
+    if not complete:
         return []
-    lines = ["", "## The example over seeds (raw mesh; #6 figure 3 per seed)", "",
-             "| seed | PSNR plain → Hi-NeuS | Noise% plain → Hi-NeuS | unmasked CD plain → Hi-NeuS | masked CD plain → Hi-NeuS | figure 3 |",
-             "|---|---|---|---|---|---|"]
-    keys = ("psnr_holdout_db", "noise_pct_raw", "unmasked_cd_pct_diag", "masked_cd_pct_diag")
-    for seed, pair in complete.items():
+    keys = ("psnr_holdout_db", "psnr_masked_db", "noise_pct_raw", "unmasked_cd_pct_diag", "masked_cd_pct_diag")
+    lines = ["", "## #6 figure 3 per scene and seed (raw mesh; each cell: plain → Hi-NeuS)", "",
+             "| scene | PSNR dB | masked PSNR dB | Noise% | unmasked CD % diag | masked CD % diag | "
+             "figure 3 (frame PSNR) | figure 3 (masked PSNR) |", "|---|---|---|---|---|---|---|---|"]
+
+    def verdict(plain: dict, hi: dict, psnr_key: str) -> str:
+        holds = (hi["noise_pct_raw"] <= 0.7 * plain["noise_pct_raw"]
+                 and hi["unmasked_cd_pct_diag"] < plain["unmasked_cd_pct_diag"] and hi[psnr_key] >= plain[psnr_key])
+        return "holds" if holds else "fails"
+
+    for scene, pair in complete.items():
         plain, hi = pair["plain"], pair["hi"]
-        holds = (hi["noise_pct_raw"] <= 0.7 * plain["noise_pct_raw"] and hi["unmasked_cd_pct_diag"] < plain["unmasked_cd_pct_diag"]
-                 and hi["psnr_holdout_db"] >= plain["psnr_holdout_db"])
-        lines.append(f"| {seed} | " + " | ".join(f"{plain[k]} → {hi[k]}" for k in keys) + f" | {'holds' if holds else 'fails'} |")
-    mean = {m: {k: round(sum(pair[m][k] for pair in complete.values()) / len(complete), 3) for k in keys} for m in ("plain", "hi")}
-    lines.append("| mean | " + " | ".join(f"{mean['plain'][k]} → {mean['hi'][k]}" for k in keys) + " | |")
+        lines.append(f"| {scene} | " + " | ".join(f"{plain.get(k, '')} → {hi.get(k, '')}" for k in keys)
+                     + f" | {verdict(plain, hi, 'psnr_holdout_db')} | {verdict(plain, hi, 'psnr_masked_db')} |")
+    seeds = [pair for scene, pair in complete.items() if scene.startswith("example")]
+    if len(seeds) > 1:
+        mean = {m: {k: round(sum(pair[m][k] for pair in seeds) / len(seeds), 3) for k in keys} for m in ("plain", "hi")}
+        lines.append(f"| example, mean of {len(seeds)} seeds | "
+                     + " | ".join(f"{mean['plain'][k]} → {mean['hi'][k]}" for k in keys)
+                     + f" | {verdict(mean['plain'], mean['hi'], 'psnr_holdout_db')} | "
+                       f"{verdict(mean['plain'], mean['hi'], 'psnr_masked_db')} |")
     return lines
 
 
