@@ -27,7 +27,7 @@ class NormalizeParams:
 
 class NormalizeStage(Stage):
     name = "normalize"
-    version = "3"
+    version = "4"
     summary = "Centre, orient (z up) and scale the capture so the object fills the unit sphere."
     Params = NormalizeParams
     inputs = ("poses",)
@@ -84,7 +84,7 @@ class NormalizeStage(Stage):
         plot_cameras(ctx.output("cameras.png"), unit_centres, unit_points, colours)
         record = {
             "world_to_unit": world_to_unit.tolist(), "up_world": norm.up.tolist(), "up_unit": [0, 0, 1],
-            "centre_world": norm.centre.tolist(), "radius_world": norm.radius,
+            "centre_world": norm.centre.tolist(), "radius_world": norm.radius, "up_from": norm.up_from,
             "ground_height_unit": norm.ground_height, "known_length_m": params.known_length or None,
             "unit": "metres" if params.known_length else "capture radius",
         }
@@ -95,6 +95,8 @@ class NormalizeStage(Stage):
             "radius_world": round(norm.radius, 4),
             "camera_distance_unit": round(float(np.median(np.linalg.norm(unit_centres, axis=1))), 3),
             "ground_found": norm.ground_height is not None,
+            "up_from": norm.up_from,
+            "ground_tilt_from_orbit_deg": None if norm.ground_tilt_deg is None else round(norm.ground_tilt_deg, 2),
             "object_points": norm.object_points,
             "sparse_points_inside_unit_sphere": int(inside.sum()),
         }

@@ -4,7 +4,11 @@
 2. Up: the normal of the plane the camera centres lie on (an orbit), signed to agree with the
    cameras' own mean up direction (phones are held upright); that mean itself when the orbit is
    degenerate or its plane is more than 40° off it (an object on a wall, filmed from the front).
-3. Ground: a RANSAC plane through the sparse points, nearly perpendicular to up, below the centre.
+3. Ground: a RANSAC plane through the sparse points, within 20° of that up, below the centre,
+   refined by least squares on its inliers. Where it is wide enough its normal becomes up: gravity
+   for an object on a support. A hand-held orbit is rarely level (the example's orbit, rising
+   from 20° to 35° of elevation, tilts its plane 3.5–4°), and a tilted up tilts the export and
+   the ground cut.
 4. Object: sparse points above the ground inside the look-at region; centre and radius from their
    robust percentiles, so the unit sphere holds the object with a margin, not the whole room.
 """
@@ -26,6 +30,10 @@ class Normalization:
     ground_height: float | None
     """Height of the ground plane in normalized coordinates (z), if one was found."""
     object_points: int
+    up_from: str = "orbit"
+    """Where up came from: the ground's normal ("ground"), the orbit ("orbit"), or the capture ("given")."""
+    ground_tilt_deg: float | None = None
+    """Angle between the orbit's plane normal and the ground's normal, where a ground was found."""
 
     def world_to_unit(self) -> np.ndarray:
         """4×4: x_unit = R (x − centre) / radius."""
@@ -72,14 +80,26 @@ def rotation_to_z(up: np.ndarray) -> np.ndarray:
     return np.eye(3) + sine * cross + (1 - cosine) * cross @ cross
 
 
-def ground_plane_height(heights: np.ndarray, horizontal: np.ndarray, tolerance: float,
-                        rng: np.random.Generator, max_tilt_deg: float = 20.0) -> float | None:
-    """Height of the dominant near-horizontal plane through the points below the centre (RANSAC)."""
-    below = heights < 0
-    points = np.column_stack([horizontal[below], heights[below]])
+@dataclass
+class GroundPlane:
+    normal: np.ndarray
+    """Unit normal in the frame of the points given, pointing up (+z side)."""
+    height: float
+    """normal · x on the plane (median over its inlier points)."""
+    spread: float
+    """Standard deviation of the inliers along the plane's narrower in-plane axis."""
+
+
+def ground_plane(points: np.ndarray, tolerance: float, rng: np.random.Generator,
+                 max_tilt_deg: float = 20.0, refinements: int = 2) -> GroundPlane | None:
+    """The dominant near-horizontal plane through the points below the centre (z < 0): RANSAC on
+    point triples, then a least-squares plane through the inliers, re-selected and refitted
+    `refinements` times (a triple's plane is tilted by its points' noise; the fit over hundreds
+    of inliers is not)."""
+    points = points[points[:, 2] < 0]
     if len(points) < 30:
         return None
-    best_inliers, best_height = 0, None
+    best_inliers, best = 0, None
     cos_tilt = np.cos(np.radians(max_tilt_deg))
     for _ in range(300):
         a, b, c = points[rng.choice(len(points), 3, replace=False)]
@@ -87,19 +107,35 @@ def ground_plane_height(heights: np.ndarray, horizontal: np.ndarray, tolerance: 
         norm = np.linalg.norm(normal)
         if norm < 1e-12 or abs(normal[2]) / norm < cos_tilt:
             continue
-        normal /= norm
+        normal = normal / norm if normal[2] > 0 else -normal / norm
         inliers = np.abs((points - a) @ normal) < tolerance
         if inliers.sum() > best_inliers:
-            best_inliers, best_height = int(inliers.sum()), float(np.median(points[inliers, 2]))
-    if best_height is None or best_inliers < max(30, 0.1 * len(points)):
+            best_inliers, best = int(inliers.sum()), inliers
+    if best is None or best_inliers < max(30, 0.1 * len(points)):
         return None
-    return best_height
+    inliers, normal = best, np.array([0.0, 0.0, 1.0])
+    spread = 0.0
+    for _ in range(refinements):
+        centred = points[inliers] - points[inliers].mean(axis=0)
+        _, singular, vt = np.linalg.svd(centred, full_matrices=False)
+        fitted = vt[2] if vt[2][2] > 0 else -vt[2]
+        if fitted[2] < cos_tilt:
+            break
+        normal, spread = fitted, float(singular[1] / np.sqrt(inliers.sum()))
+        offset = float(np.median(points[inliers] @ normal))
+        refit = np.abs(points @ normal - offset) < tolerance
+        if refit.sum() < 30:
+            break
+        inliers = refit
+    return GroundPlane(normal, float(np.median(points[inliers] @ normal)), spread)
 
 
 def normalize_scene(camera_centres: np.ndarray, viewing_directions: np.ndarray, camera_ups: np.ndarray,
                     points: np.ndarray, margin: float = 1.15, look_at_fraction: float = 0.6,
-                    seed: int = 0) -> Normalization:
-    """Compute the world → unit-sphere similarity (see the module docstring)."""
+                    seed: int = 0, min_ground_spread: float = 0.05) -> Normalization:
+    """Compute the world → unit-sphere similarity (see the module docstring). The ground's normal
+    becomes up when its inliers spread at least `min_ground_spread` × the camera distance along
+    both in-plane axes (a small patch gives a poorly defined normal)."""
     rng = np.random.default_rng(seed)
     look_at = closest_point_to_axes(camera_centres, viewing_directions)
     up = orbit_up(camera_centres, camera_ups)
@@ -107,8 +143,17 @@ def normalize_scene(camera_centres: np.ndarray, viewing_directions: np.ndarray, 
     distance = float(np.median(np.linalg.norm(camera_centres - look_at, axis=1)))
     local = (points - look_at) @ rotation.T
     region = np.linalg.norm(local, axis=1) < look_at_fraction * distance
+    plane = ground_plane(local[region], tolerance=0.01 * distance, rng=rng)
+    ground, up_from, tilt = None, "orbit", None
+    if plane is not None:
+        ground, tilt = plane.height, float(np.degrees(np.arccos(np.clip(plane.normal[2], -1.0, 1.0))))
+        if plane.spread >= min_ground_spread * distance:
+            up_from = "ground"
+            # Gravity: the support's normal, not the orbit's (a hand-held orbit is rarely level).
+            up = rotation.T @ plane.normal
+            rotation = rotation_to_z(up)
+            local = (points - look_at) @ rotation.T
     local = local[region]
-    ground = ground_plane_height(local[:, 2], local[:, :2], tolerance=0.01 * distance, rng=rng)
     above = local[:, 2] > ground + 0.02 * distance if ground is not None else np.ones(len(local), bool)
     selected = local[above]
     if len(selected) < 20:  # too few points: fall back to the look-at region around the axes
@@ -123,11 +168,11 @@ def normalize_scene(camera_centres: np.ndarray, viewing_directions: np.ndarray, 
     radius = margin * half
     centre = look_at + rotation.T @ centre_local
     ground_unit = (ground - centre_local[2]) / radius if ground is not None else None
-    return Normalization(centre, up, radius, rotation, ground_unit, int(above.sum()))
+    return Normalization(centre, up, radius, rotation, ground_unit, int(above.sum()), up_from, tilt)
 
 
 def given_normalization(unit_from_world: np.ndarray) -> Normalization:
     """A normalization shipped with the capture (NeuS's scale_mat⁻¹: uniform scale + translation)."""
     radius = 1.0 / float(np.cbrt(np.linalg.det(unit_from_world[:3, :3])))
     centre = -radius * unit_from_world[:3, 3]
-    return Normalization(centre, np.array([0.0, 0.0, 1.0]), radius, np.eye(3), None, 0)
+    return Normalization(centre, np.array([0.0, 0.0, 1.0]), radius, np.eye(3), None, 0, "given")

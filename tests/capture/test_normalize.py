@@ -48,7 +48,7 @@ def test_object_on_a_ground_plane_fills_the_unit_sphere():
     assert np.ptp(unit[:, 0]) > 0.7  # spans the sphere, not a speck in a room-sized sphere
     assert result.ground_height is not None
     assert abs(result.ground_height - (0 - result.centre[2]) / result.radius) < 0.05
-    assert np.allclose(result.up, [0, 0, 1], atol=1e-6)
+    assert np.allclose(result.up, [0, 0, 1], atol=1e-3)  # the ground fit: a level orbit over a level table
 
 
 def test_similarity_recovers_scale_rotation_translation():
@@ -59,3 +59,35 @@ def test_similarity_recovers_scale_rotation_translation():
     scale, estimated, translation = similarity(points, moved)
     assert abs(scale - 2.5) < 1e-9 and rotation_angle_deg(estimated, rotation) < 1e-5
     assert np.allclose(translation, [1, 2, 3])
+
+
+def _object_on_ground(rng, ground_half_width=3.0, ground_points=3000):
+    obj = rng.normal(size=(800, 3)) * [0.3, 0.3, 0.25] + [0, 0, 0.5]
+    obj = obj[obj[:, 2] > 0]
+    ground = np.column_stack([rng.uniform(-ground_half_width, ground_half_width, (ground_points, 2)),
+                              rng.normal(0, 0.003, ground_points)])
+    return np.vstack([obj, ground])
+
+
+def test_up_is_the_grounds_normal_when_the_orbit_is_tilted():
+    """A hand-held orbit rising on one side: its plane is tilted 5°, the table is level."""
+    rng = np.random.default_rng(2)
+    tilted = np.array([np.sin(np.radians(5.0)), 0.0, np.cos(np.radians(5.0))])
+    centres, forward, camera_up = _orbit(target=(0, 0, 0.5), up=tilted)
+    assert np.degrees(np.arccos(orbit_up(centres, camera_up) @ [0, 0, 1])) > 4.9
+    result = normalize_scene(centres, forward, camera_up, _object_on_ground(rng))
+    assert result.up_from == "ground"
+    assert np.degrees(np.arccos(np.clip(result.up @ [0, 0, 1], -1, 1))) < 0.3
+    assert abs(result.ground_tilt_deg - 5.0) < 0.3
+    assert abs(result.ground_height - (0 - result.centre[2]) / result.radius) < 0.01
+
+
+def test_a_small_ground_patch_leaves_up_to_the_orbit():
+    """A few square centimetres of table round the foot give no trustworthy normal."""
+    rng = np.random.default_rng(3)
+    tilted = np.array([np.sin(np.radians(5.0)), 0.0, np.cos(np.radians(5.0))])
+    centres, forward, camera_up = _orbit(target=(0, 0, 0.5), up=tilted)
+    result = normalize_scene(centres, forward, camera_up, _object_on_ground(rng, ground_half_width=0.1,
+                                                                            ground_points=400))
+    assert result.up_from == "orbit" and result.ground_height is not None
+    assert np.allclose(result.up, tilted, atol=1e-6)
