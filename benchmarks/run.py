@@ -14,6 +14,7 @@ the date. Measures what exists today:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -77,6 +78,9 @@ def _poses_row(label: str, seconds: float, outcomes: dict, colmap: dict | None) 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="A smaller example, no real photos, no COLMAP CLI.")
+    parser.add_argument("--keep", type=Path, metavar="DIR",
+                        help="Work in DIR and keep it (renders, stage caches, meshes); a new folder, as stages cached there "
+                             "are not re-run. Default: a temporary folder.")
     parser.add_argument("--throughput", type=Path, metavar="CAPTURE",
                         help="Only the training-throughput rows, on this normalize stage folder.")
     args = parser.parse_args()
@@ -86,7 +90,9 @@ def main() -> None:
         return
     spec = ExampleSpec(frames=30, width=240, height=180) if args.quick else ExampleSpec()
     rows = []
-    with tempfile.TemporaryDirectory() as folder:
+    if args.keep:
+        args.keep.mkdir(parents=True, exist_ok=True)
+    with (contextlib.nullcontext(str(args.keep)) if args.keep else tempfile.TemporaryDirectory()) as folder:
         tmp = Path(folder)
         start = time.perf_counter()
         render_example(tmp / "example", spec)
