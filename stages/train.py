@@ -64,6 +64,10 @@ class TrainParams:
     geo_margin: float = setting(1.0, "L_cd/L_global hinge in buffer cells: pulled points nearer the pseudo-surface than this are "
                                      "left to the photometric loss (0: eqs. 7–8 as written; at w_geo 1 that cost the example 1.5 dB of "
                                      "held-out PSNR and 70 % more masked Chamfer, with the numerical gradient).")
+    geo_hinge: Literal["distance", "support"] = setting(
+        "distance", "What the L_cd/L_global hinge spares: pulled points within geo_margin cells of their target (distance), "
+                    "or pulled points inside the targets' cells, with no margin elsewhere (support: a slab's unseen "
+                    "underside a cell under its seen top is pulled up too).")
     geo_reverse: float = setting(0.0, "Weight of L_cd's target → pulled-point half (eq. 7, bidirectional: 1, as the full preset; "
                                       "0: one-sided, each pulled point goes to its nearest target). 0 at the CPU budget: "
                                       "the same held-out PSNR, Noise% and Chamfer on the example and the bunny, 2–3 ms less per step.")
@@ -99,7 +103,7 @@ def train_config(params: TrainParams, native_bfloat16: bool = False) -> TrainCon
         hi_neus=HiNeusConfig(enabled=params.hi_neus, resolution=params.buffer_resolution,
                              refresh_every=params.refresh_every, start_step=params.geo_start, stop_step=params.geo_stop,
                              w_geo=params.w_geo, queries=params.geo_queries,
-                             margin=params.geo_margin, contrast=params.geo_contrast, points=params.geo_points,
+                             margin=params.geo_margin, margin_mode=params.geo_hinge, contrast=params.geo_contrast, points=params.geo_points,
                              w_surf=params.w_surf, w_global=params.w_global, reverse_weight=params.geo_reverse),
     )
 

@@ -107,6 +107,12 @@ class HiNeusConfig:
     nothing. The pseudo-surface is known only to a cell, so near it the photometric loss alone
     places the surface; only what lies farther (surfaces no view supports) is pulled. 0: the
     equations as written."""
+    margin_mode: Literal["distance", "support"] = "distance"
+    """What the hinge of L_cd / L_global spares. distance: pulled points within `margin` cells of
+    their nearest target. support: pulled points inside a cell of the targets' support (contrasted
+    weight w' > 0), whatever their distance; outside it the whole distance counts. A slab's unseen
+    underside lies about a cell under its seen top, so the distance hinge spares it; its cells
+    carry no weight, so the support hinge pulls it up."""
     reverse_weight: float = 1.0
     """Weight of L_cd's target → pulled-point half (eq. 7: 1). 0 makes L_cd one-sided: each pulled
     point still goes to its nearest target (unseen surfaces vanish), but no target drags its

@@ -75,7 +75,9 @@ class TargetSampler:
 
     def __init__(self, state: BufferState, resolution: int, delta: float):
         self.resolution = resolution
-        self.cdf = contrast(state.weights, state.valid, delta).double().cumsum(0)
+        contrasted = contrast(state.weights, state.valid, delta)
+        self.support = contrasted > 0  # R³ bool: the cells targets are drawn from
+        self.cdf = contrasted.double().cumsum(0)
         self.empty = bool(self.cdf[-1] <= 0)  # read once per refresh (a device sync on CUDA), not per draw
 
     def draw(self, count: int, generator: torch.Generator | None) -> torch.Tensor | None:
@@ -121,16 +123,29 @@ def beyond_margin(squared: torch.Tensor, margin: float) -> torch.Tensor:
     return (torch.sqrt(squared + 1e-12) - margin).clamp_min(0.0)
 
 
+def hinged(squared: torch.Tensor, points: torch.Tensor, support: torch.Tensor, resolution: int,
+           config: HiNeusConfig) -> torch.Tensor:
+    """The distances of `points` to their nearest match (from squared ones) that L_cd and L_global
+    count, by HiNeusConfig.margin_mode: past `margin` cells, or wherever a point lies outside the
+    targets' support."""
+    if config.margin_mode == "support":
+        index, inside = cell_index(points, resolution)
+        spared = inside & support[index]
+        return torch.where(spared, torch.zeros_like(squared), torch.sqrt(squared + 1e-12))
+    return beyond_margin(squared, config.margin * 2.0 / resolution)  # cells → unit-cube lengths
+
+
 def geometric_loss(field: SDFField, queries: torch.Tensor, sdf: torch.Tensor, gradients: torch.Tensor,
-                   targets: torch.Tensor, state: BufferState, resolution: int,
+                   targets: torch.Tensor, state: BufferState, support: torch.Tensor, resolution: int,
                    config: HiNeusConfig) -> tuple[torch.Tensor, dict[str, float]]:
-    """L_geo (eq. 10) for pulled points of `queries` against the resampled targets."""
+    """L_geo (eq. 10) for pulled points of `queries` against the resampled targets; `support`
+    marks the cells the targets were drawn from (TargetSampler.support)."""
     pulled = pull(queries, sdf, gradients, config.detach_pull_gradient)
-    to_targets = nearest(pulled, targets)
-    margin = config.margin * 2.0 / resolution  # cells → unit-cube lengths
-    loss_cd = 0.5 * (beyond_margin(to_targets, margin) ** 2).mean()  # eq. 7, squared distances
+    to_targets = hinged(nearest(pulled, targets), pulled, support, resolution, config)
+    loss_cd = 0.5 * (to_targets ** 2).mean()  # eq. 7, squared distances
     if config.reverse_weight:
-        loss_cd = loss_cd + 0.5 * config.reverse_weight * (beyond_margin(nearest(targets, pulled), margin) ** 2).mean()
+        loss_cd = loss_cd + 0.5 * config.reverse_weight * (
+            hinged(nearest(targets, pulled), targets, support, resolution, config) ** 2).mean()
     index, inside = cell_index(pulled, resolution)
     keep = inside & state.valid[index]  # x_q': inside the cube, in cells some ray sample reached
     if keep.any():
@@ -138,7 +153,7 @@ def geometric_loss(field: SDFField, queries: torch.Tensor, sdf: torch.Tensor, gr
         # eq. 9: surface points should have f = 0 (one more SDF evaluation, skipped at weight 0)
         loss_surf = field.sdf(kept).abs().mean() if config.w_surf else pulled.new_tensor(0.0)
         buffered = state.sdf[index[keep]].abs()  # eq. 8: |f(x_q')| read from the buffer
-        loss_global = (buffered - beyond_margin(to_targets[keep], margin)).abs().mean()
+        loss_global = (buffered - to_targets[keep]).abs().mean()
     else:
         loss_surf = loss_global = pulled.new_tensor(0.0)
     loss = loss_cd + config.w_surf * loss_surf + config.w_global * loss_global

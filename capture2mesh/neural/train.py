@@ -118,7 +118,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
                     pick = hi_neus.pick_queries(out.weights.detach().reshape(-1), config.hi_neus, generator)
                     loss_geo, geo_terms = hi_neus.geometric_loss(
                         fields.sdf, out.points.reshape(-1, 3)[pick], out.sdf.reshape(-1)[pick],
-                        out.gradients.reshape(-1, 3)[pick], targets, previous, config.hi_neus.resolution,
+                        out.gradients.reshape(-1, 3)[pick], targets, previous, sampler.support, config.hi_neus.resolution,
                         config.hi_neus)
                     loss = loss + config.hi_neus.w_geo * loss_geo
                     terms.update({f"geo_{k}": v for k, v in geo_terms.items()})

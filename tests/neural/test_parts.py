@@ -3,6 +3,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import pytest
 import torch
 
 from capture2mesh.neural import hi_neus
@@ -103,8 +104,8 @@ def test_pulling_an_exact_sdf_lands_on_the_surface_and_the_loss_sees_it():
     on_sphere = torch.nn.functional.normalize(torch.randn(4000, 3), dim=-1) * 0.5
     far_targets = on_sphere * 1.6  # a sphere of radius 0.8
     state = hi_neus.BufferState(torch.ones(64 ** 3), torch.zeros(64 ** 3), torch.ones(64 ** 3, dtype=torch.bool))
-    near, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, on_sphere, state, 64, HiNeusConfig())
-    far, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, far_targets, state, 64, HiNeusConfig())
+    near, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, on_sphere, state, state.valid, 64, HiNeusConfig())
+    far, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, far_targets, state, state.valid, 64, HiNeusConfig())
     assert near.item() < 0.01 < far.item()
 
 
@@ -136,12 +137,45 @@ def test_the_margin_leaves_points_near_the_pseudo_surface_to_the_photometric_los
     half_a_cell_out = sphere * (0.5 + 0.5 * cell)
     three_cells_out = sphere * (0.5 + 3 * cell)
     config = HiNeusConfig(margin=1.0)
-    near, terms = hi_neus.geometric_loss(field, queries, sdf, gradient, half_a_cell_out, state, 64, config)
-    far, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, three_cells_out, state, 64, config)
-    unhinged, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, half_a_cell_out, state, 64, HiNeusConfig())
+    near, terms = hi_neus.geometric_loss(field, queries, sdf, gradient, half_a_cell_out, state, state.valid, 64, config)
+    far, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, three_cells_out, state, state.valid, 64, config)
+    unhinged, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, half_a_cell_out, state, state.valid, 64, HiNeusConfig())
     assert terms["cd"] == 0.0 < unhinged.item()
     assert terms["global"] == 0.0  # the buffer says |f| = 0 there, and within the margin d counts as 0 too
     assert far.item() > 0.5 * (2 * cell) ** 2  # beyond the margin, the distance left still counts
+
+
+def _shell_cells(radius: float, resolution: int = 64) -> torch.Tensor:
+    """R³ bool: the cells whose centres lie within a cell of the sphere of this radius."""
+    centres = (torch.arange(resolution) + 0.5) / resolution * 2 - 1
+    z, y, x = torch.meshgrid(centres, centres, centres, indexing="ij")  # flat index x + R (y + R z)
+    distance = (torch.stack([x, y, z], -1).norm(dim=-1) - radius).abs()
+    return (distance < 2.0 / resolution).reshape(-1)
+
+
+def test_the_support_hinge_spares_points_in_weighted_cells_and_pulls_the_rest_all_the_way():
+    field = SDFField(FieldConfig(init_radius=0.5, grid=GridConfig(levels=2, log2_table=10, max_resolution=8)))
+    with torch.no_grad():
+        field.net[-1].weight.zero_()  # exactly the sphere of radius 0.5
+    sphere = torch.nn.functional.normalize(torch.randn(4000, 3), dim=-1)
+    queries = sphere * 0.4  # pulled onto the sphere
+    sdf, _, gradient = field.with_gradient(queries)
+    state = hi_neus.BufferState(torch.ones(64 ** 3), torch.zeros(64 ** 3), torch.ones(64 ** 3, dtype=torch.bool))
+    cell = 2.0 / 64
+    support = HiNeusConfig(margin_mode="support", w_global=0.0, reverse_weight=0.0)
+    # The surface lies in the support: spared, though each target is half a cell off.
+    seen, terms = hi_neus.geometric_loss(field, queries, sdf, gradient, sphere * (0.5 + 0.5 * cell), state,
+                                         _shell_cells(0.5), 64, support)
+    assert terms["cd"] == 0.0
+    # The pseudo-surface lies 1.5 cells out (an unseen underside under its seen top): the whole
+    # distance counts, where the 1-cell distance hinge would leave only half a cell of it.
+    out = sphere * (0.5 + 1.5 * cell)
+    pulled_up, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, out, state, _shell_cells(0.5 + 1.5 * cell),
+                                          64, support)
+    hinged, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, out, state, state.valid, 64,
+                                       HiNeusConfig(margin=1.0, w_global=0.0, reverse_weight=0.0))
+    assert pulled_up.item() == pytest.approx(0.5 * (1.5 * cell) ** 2, rel=0.1)
+    assert hinged.item() < 0.25 * pulled_up.item()
 
 
 def test_nearest_matches_brute_force_across_chunks():
@@ -173,8 +207,8 @@ def test_a_one_sided_chamfer_lets_no_target_drag_points_to_itself():
     sdf, _, gradient = field.with_gradient(queries)
     state = hi_neus.BufferState(torch.ones(64 ** 3), torch.zeros(64 ** 3), torch.ones(64 ** 3, dtype=torch.bool))
     targets = torch.cat([sphere * 0.5, torch.tensor([[0.0, 0.0, 0.95]])])  # the sphere, and one far target
-    both, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, targets, state, 64, HiNeusConfig(w_global=0.0))
-    one_sided, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, targets, state, 64,
+    both, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, targets, state, state.valid, 64, HiNeusConfig(w_global=0.0))
+    one_sided, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, targets, state, state.valid, 64,
                                           HiNeusConfig(w_global=0.0, reverse_weight=0.0))
     assert one_sided.item() < 1e-6 < both.item()  # only the far target's pull on the nearest point counted
 
