@@ -67,7 +67,8 @@ class TrainParams:
     geo_hinge: Literal["distance", "support"] = setting(
         "distance", "What the L_cd/L_global hinge spares: pulled points within geo_margin cells of their target (distance), "
                     "or pulled points inside the targets' cells, with no margin elsewhere (support: a slab's unseen "
-                    "underside a cell under its seen top is pulled up too).")
+                    "underside a cell under its seen top is pulled up too). On the example (2 seeds, ablation of "
+                    "2026-12-15) support gave the same Noise% and PSNR, masked PSNR +0.1 dB: not the default.")
     geo_reverse: float = setting(0.0, "Weight of L_cd's target → pulled-point half (eq. 7, bidirectional: 1, as the full preset; "
                                       "0: one-sided, each pulled point goes to its nearest target). 0 at the CPU budget: "
                                       "the same held-out PSNR, Noise% and Chamfer on the example and the bunny, 2–3 ms less per step.")
