@@ -6,9 +6,9 @@
    degenerate or its plane is more than 40° off it (an object on a wall, filmed from the front).
 3. Ground: a RANSAC plane through the sparse points, within 20° of that up, below the centre,
    refined by least squares on its inliers. Where it is wide enough its normal becomes up: gravity
-   for an object on a support. A hand-held orbit is rarely level (the example's orbit, rising
-   from 20° to 35° of elevation, tilts its plane 3.5–4°), and a tilted up tilts the export and
-   the ground cut.
+   for an object on a support. A hand-held orbit is rarely level (the example's, its elevation
+   swinging between 20° and 35°, has its plane 3.4–4.1° off the vertical), and a tilted up tilts
+   the export and the ground cut.
 4. Object: sparse points above the ground inside the look-at region; centre and radius from their
    robust percentiles, so the unit sphere holds the object with a margin, not the whole room.
 """
