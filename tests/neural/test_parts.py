@@ -125,14 +125,21 @@ def test_queries_are_any_ray_samples_or_drawn_by_weight():
     assert (anywhere == 7).sum() < 10 and len(anywhere.unique()) > 300  # unseen places get queries too
 
 
-def test_the_margin_leaves_points_near_the_pseudo_surface_to_the_photometric_loss():
+def _pulled_onto_an_exact_sphere(count: int):
+    """An SDF field that is exactly the sphere of radius 0.5, `count` queries at radius 0.4 (each
+    pulled onto the sphere, along its direction `sphere`), and a buffer valid everywhere."""
     field = SDFField(FieldConfig(init_radius=0.5, grid=GridConfig(levels=2, log2_table=10, max_resolution=8)))
     with torch.no_grad():
-        field.net[-1].weight.zero_()  # exactly the sphere of radius 0.5
-    sphere = torch.nn.functional.normalize(torch.randn(4000, 3), dim=-1)
-    queries = sphere * 0.4  # pulled onto the sphere, each right below one target
+        field.net[-1].weight.zero_()
+    sphere = torch.nn.functional.normalize(torch.randn(count, 3), dim=-1)
+    queries = sphere * 0.4
     sdf, _, gradient = field.with_gradient(queries)
     state = hi_neus.BufferState(torch.ones(64 ** 3), torch.zeros(64 ** 3), torch.ones(64 ** 3, dtype=torch.bool))
+    return field, sphere, queries, sdf, gradient, state
+
+
+def test_the_margin_leaves_points_near_the_pseudo_surface_to_the_photometric_loss():
+    field, sphere, queries, sdf, gradient, state = _pulled_onto_an_exact_sphere(4000)
     cell = 2.0 / 64
     half_a_cell_out = sphere * (0.5 + 0.5 * cell)
     three_cells_out = sphere * (0.5 + 3 * cell)
@@ -154,13 +161,7 @@ def _shell_cells(radius: float, resolution: int = 64) -> torch.Tensor:
 
 
 def test_the_support_hinge_spares_points_in_weighted_cells_and_pulls_the_rest_all_the_way():
-    field = SDFField(FieldConfig(init_radius=0.5, grid=GridConfig(levels=2, log2_table=10, max_resolution=8)))
-    with torch.no_grad():
-        field.net[-1].weight.zero_()  # exactly the sphere of radius 0.5
-    sphere = torch.nn.functional.normalize(torch.randn(4000, 3), dim=-1)
-    queries = sphere * 0.4  # pulled onto the sphere
-    sdf, _, gradient = field.with_gradient(queries)
-    state = hi_neus.BufferState(torch.ones(64 ** 3), torch.zeros(64 ** 3), torch.ones(64 ** 3, dtype=torch.bool))
+    field, sphere, queries, sdf, gradient, state = _pulled_onto_an_exact_sphere(4000)
     cell = 2.0 / 64
     support = HiNeusConfig(margin_mode="support", w_global=0.0, reverse_weight=0.0)
     # The surface lies in the support: spared, though each target is half a cell off.
@@ -199,13 +200,7 @@ def test_a_bfloat16_colour_network_gives_the_float32_colours_to_a_fraction_of_a_
 
 
 def test_a_one_sided_chamfer_lets_no_target_drag_points_to_itself():
-    field = SDFField(FieldConfig(init_radius=0.5, grid=GridConfig(levels=2, log2_table=10, max_resolution=8)))
-    with torch.no_grad():
-        field.net[-1].weight.zero_()  # exactly the sphere of radius 0.5
-    sphere = torch.nn.functional.normalize(torch.randn(2000, 3), dim=-1)
-    queries = sphere * 0.4  # pulled onto the sphere
-    sdf, _, gradient = field.with_gradient(queries)
-    state = hi_neus.BufferState(torch.ones(64 ** 3), torch.zeros(64 ** 3), torch.ones(64 ** 3, dtype=torch.bool))
+    field, sphere, queries, sdf, gradient, state = _pulled_onto_an_exact_sphere(2000)
     targets = torch.cat([sphere * 0.5, torch.tensor([[0.0, 0.0, 0.95]])])  # the sphere, and one far target
     both, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, targets, state, state.valid, 64, HiNeusConfig(w_global=0.0))
     one_sided, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, targets, state, state.valid, 64,
