@@ -112,7 +112,8 @@ class HiNeusConfig:
     their nearest target. support: pulled points inside a cell of the targets' support (contrasted
     weight w' > 0), whatever their distance; outside it the whole distance counts. A slab's unseen
     underside lies about a cell under its seen top, so the distance hinge spares it; its cells
-    carry no weight, so the support hinge pulls it up."""
+    carry no weight, so the support hinge pulls it up. With support, L_cd's reverse half counts
+    nothing: targets lie in the support by construction."""
     reverse_weight: float = 1.0
     """Weight of L_cd's target → pulled-point half (eq. 7: 1). 0 makes L_cd one-sided: each pulled
     point still goes to its nearest target (unseen surfaces vanish), but no target drags its
