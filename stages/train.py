@@ -27,11 +27,12 @@ class TrainParams:
         "float32", "Hidden layers of the colour network in bfloat16 (float32 accumulation and output layer; auto: where "
                    "the hardware runs bfloat16 natively). 1.2× faster steps here, but on one example capture it cost the "
                    "object 3.7 dB of masked PSNR with the analytic gradient, so float32 is the default.")
-    steps: int = setting(1600, "Optimization steps (≈ 2.2 min on 2 CPU cores at the preview sizes).")
+    steps: int = setting(1600, "Optimization steps (2–3.5 min on 2 CPU cores at the preview sizes).")
     rays_per_step: int = setting(
         1024, "Rays per step, drawn across all training views. 1024 rather than 512: the per-step costs that do not "
               "grow with the rays (Adam, L_geo, per-op overhead) are shared by twice the samples, 1.2× the samples/s, "
-              "and the example's held-out PSNR rose 0.7–1.8 dB on each of 3 seeds, both methods (ablation of 2026-12-15).")
+              "and the example's held-out PSNR was 0.7–1.8 dB higher on each of 3 seeds, both methods (ablation of 2026-12-15 "
+              "against that of 1a74a7f at 512).")
     learning_rate: float = setting(0.01, "Adam learning rate (warm-up, then cosine decay).")
     grid_levels: int = setting(8, "Grid levels of the ngp encoding.")
     grid_log2_table: int = setting(16, "log2 entries per grid level.")

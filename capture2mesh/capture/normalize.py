@@ -6,7 +6,7 @@
    degenerate or its plane is more than 40° off it (an object on a wall, filmed from the front).
 3. Ground: a RANSAC plane through the sparse points, within 20° of that up, below the centre,
    refined by least squares on its inliers. Where it is wide enough its normal becomes up: gravity
-   for an object on a support. A hand-held orbit is rarely level (the example's, its elevation
+   for an object on a support. An orbit need not be level (the example's, its elevation
    swinging between 20° and 35°, has its plane 3.4–4.1° off the vertical), and a tilted up tilts
    the export and the ground cut.
 4. Object: sparse points above the ground inside the look-at region; centre and radius from their
@@ -149,7 +149,7 @@ def normalize_scene(camera_centres: np.ndarray, viewing_directions: np.ndarray, 
         ground, tilt = plane.height, float(np.degrees(np.arccos(np.clip(plane.normal[2], -1.0, 1.0))))
         if plane.spread >= min_ground_spread * distance:
             up_from = "ground"
-            # Gravity: the support's normal, not the orbit's (a hand-held orbit is rarely level).
+            # Gravity: the support's normal, not the orbit's (an orbit need not be level).
             up = rotation.T @ plane.normal
             rotation = rotation_to_z(up)
             local = (points - look_at) @ rotation.T
