@@ -20,11 +20,14 @@ class CleanupParams:
     smooth_steps: int = setting(0, "Taubin smoothing iterations (0 = none).")
     close_bottom: bool = setting(True, "Close the object's foot, left open where the ground was cut away, with a "
                                        "flat cap on the floor (a watertight bottom).")
+    floor_unseen_bottom: bool = setting(True, "Set the object's bottom onto the floor where neither it nor the floor "
+                                              "under it is in any view (Hi-NeuS carves an unseen bottom off the floor; "
+                                              "turn off for a round-bottomed object).")
 
 
 class CleanupStage(Stage):
     name = "cleanup"
-    version = "9"
+    version = "10"
     summary = "Remove ground, floaters and background shell; repair; decimate to the detail budget."
     Params = CleanupParams
     inputs = ("extract", "normalize", "frames")
@@ -54,6 +57,7 @@ class CleanupStage(Stage):
                 "components": stats.components, "components_kept": stats.kept_components,
                 "ground_faces_removed": stats.ground_faces_removed, "faces_removed": stats.faces_removed,
                 "cut_at_shell": stats.cut_at_shell, "bottom_loops_closed": stats.contact_loops,
+                "unseen_bottom_vertices_lowered": stats.hidden_vertices_lowered,
                 "open_edges": int(len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)))}
 
     @staticmethod
@@ -64,13 +68,13 @@ class CleanupStage(Stage):
 
         from capture2mesh.mesh.cleanup import find_ground_plane, isolate_object, isolate_on_plane
 
+        transforms = json.loads(ctx.input("normalize", "transforms.json").read_text())
+        cameras = np.array([np.asarray(frame["transform_matrix"])[:3, 3] for frame in transforms["frames"]])
         options = {"centre_radius": params.centre_radius, "ground_band": params.ground_band,
-                   "close_bottom": params.close_bottom}
+                   "close_bottom": params.close_bottom, "camera_centres": cameras if params.floor_unseen_bottom else None}
         normalization = json.loads(ctx.input("normalize", "normalization.json").read_text())
         if normalization.get("ground_height_unit") is not None:
             return (*isolate_object(raw, normalization["ground_height_unit"], **options), {"ground": "sparse points"})
-        transforms = json.loads(ctx.input("normalize", "transforms.json").read_text())
-        cameras = np.array([np.asarray(frame["transform_matrix"])[:3, 3] for frame in transforms["frames"]])
         plane = find_ground_plane(raw, cameras)
         if plane is None:
             ctx.warn("no ground found (no sparse points, no large plane below the object): only floaters "

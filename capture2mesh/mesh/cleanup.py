@@ -24,6 +24,7 @@ class IsolationStats:
     cut_at_shell: bool = False  # the object was joined to the background shell and cut from it
     contact_loops: int = 0  # open loops left where the ground was cut from the object's foot
     contact_vertices: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # their vertices, on the floor
+    hidden_vertices_lowered: int = 0  # vertices of the unseen bottom set onto the floor (`hidden_underside`)
 
 
 @dataclass
@@ -139,7 +140,8 @@ def ground_remnants(mesh: trimesh.Trimesh, floor_top: float, lift: float = 0.08,
 
 def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_radius: float = 0.5,
                    shell_radius: float = 0.97, ground_band: float = 0.02, min_fraction: float = 0.01,
-                   close_bottom: bool = True) -> tuple[trimesh.Trimesh, IsolationStats]:
+                   close_bottom: bool = True, camera_centres: np.ndarray | None = None
+                   ) -> tuple[trimesh.Trimesh, IsolationStats]:
     """In unit-sphere coordinates (z up): the components near the centre, above the ground.
 
     - faces with all vertices within `ground_band` of the ground plane (or below it) go, the plane
@@ -150,7 +152,9 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_ra
     - of the rest, a component is kept when it comes within `centre_radius` of the centre and has at
       least `min_fraction` of the largest such component's faces (floaters are small or far);
     - with `close_bottom`, the loops the ground cut leaves at the object's foot are lowered onto the
-      floor (`foot_loops`); `repair_and_decimate(fill_vertices=...)` then caps them.
+      floor (`foot_loops`); `repair_and_decimate(fill_vertices=...)` then caps them;
+    - with `camera_centres` (same coordinates as the mesh), the bottom that neither the cameras
+      nor the floor under it are seen by is set onto the floor (`hidden_underside`).
     """
     faces_before = len(mesh.faces)
     ground_removed = 0
@@ -187,10 +191,18 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_ra
         loops = foot_loops(result, floor.top + 2 * ground_band, open_floor)
         if loops:
             stats.contact_loops, stats.contact_vertices = len(loops), np.concatenate(loops)
-            lowered = result.vertices.copy()
-            lowered[stats.contact_vertices, 2] = floor.height  # the cut band's height, given back
-            result.vertices = lowered
+            _set_on_floor(result, stats.contact_vertices, floor.height)  # the cut band's height, given back
+    if camera_centres is not None and floor is not None:
+        hidden = hidden_underside(result, floor.height, camera_centres)
+        _set_on_floor(result, hidden, floor.height)
+        stats.hidden_vertices_lowered = len(hidden)
     return result, stats
+
+
+def _set_on_floor(mesh: trimesh.Trimesh, vertices: np.ndarray, height: float) -> None:
+    lowered = mesh.vertices.copy()
+    lowered[vertices, 2] = height
+    mesh.vertices = lowered
 
 
 def foot_loops(mesh: trimesh.Trimesh, below: float, open_floor: tuple[np.ndarray, np.ndarray] | None = None,
@@ -218,6 +230,39 @@ def foot_loops(mesh: trimesh.Trimesh, below: float, open_floor: tuple[np.ndarray
     return loops
 
 
+def hidden_underside(mesh: trimesh.Trimesh, floor: float, camera_centres: np.ndarray, max_height: float = 0.12,
+                     min_downward: float = 0.8, offset: float = 2e-3) -> np.ndarray:
+    """The vertices of an object's unseen bottom: facing down (normal's z below −`min_downward`),
+    within `max_height` (a share of the object's height) above the floor, seen by no camera, and
+    over floor that no camera sees either. No view constrains an object's bottom, and L_geo carves
+    what no view supports, so the bottom of an object standing on the ground comes out rounded
+    off above the floor. Seen floor rules a vertex out: below a belly or an arch, or round the
+    rim of a bottom where the body curves up away from the floor, the object does not rest."""
+    heights = mesh.vertices[:, 2] - floor
+    if len(mesh.faces) == 0 or heights.max() <= 0 or len(camera_centres) == 0:
+        return np.zeros(0, np.int64)
+    normals = mesh.vertex_normals
+    candidates = np.flatnonzero((heights < max_height * float(heights.max())) & (normals[:, 2] < -min_downward))
+    below = mesh.vertices[candidates].copy()
+    below[:, 2] = floor + offset
+    hidden = ~_seen(mesh, mesh.vertices[candidates] + offset * normals[candidates], normals[candidates],
+                    camera_centres)
+    hidden[hidden] = ~_seen(mesh, below[hidden], np.tile([0.0, 0.0, 1.0], (int(hidden.sum()), 1)), camera_centres)
+    return candidates[hidden]
+
+
+def _seen(mesh: trimesh.Trimesh, points: np.ndarray, normals: np.ndarray, camera_centres: np.ndarray) -> np.ndarray:
+    """Which points some camera sees: facing it, with no part of `mesh` on the way."""
+    seen = np.zeros(len(points), bool)
+    for centre in camera_centres:
+        towards = centre - points
+        towards /= np.linalg.norm(towards, axis=1, keepdims=True)
+        rows = np.flatnonzero(~seen & (np.einsum("ij,ij->i", towards, normals) > 0))
+        if len(rows):
+            seen[rows] = ~mesh.ray.intersects_any(points[rows], towards[rows])
+    return seen
+
+
 def _near_centre(parts: list[trimesh.Trimesh], centre_radius: float, shell_radius: float) -> list[trimesh.Trimesh]:
     """The components that come within `centre_radius` of the centre and stay inside the shell."""
     candidates = []
@@ -230,12 +275,14 @@ def _near_centre(parts: list[trimesh.Trimesh], centre_radius: float, shell_radiu
 
 def isolate_on_plane(mesh: trimesh.Trimesh, plane: GroundPlane,
                      **options) -> tuple[trimesh.Trimesh, IsolationStats]:
-    """isolate_object for a ground that is not horizontal in unit coordinates: rotate its normal to
-    +z about the centre, isolate, rotate back."""
+    """isolate_object for a ground that is not horizontal in unit coordinates: rotate its normal
+    (and the camera centres with it) to +z about the centre, isolate, rotate back."""
     rotation = np.eye(4)
     rotation[:3, :3] = rotation_to_z(plane.normal)
     upright = mesh.copy()
     upright.apply_transform(rotation)
+    if options.get("camera_centres") is not None:
+        options["camera_centres"] = options["camera_centres"] @ rotation[:3, :3].T
     kept, stats = isolate_object(upright, plane.height, **options)
     if len(kept.faces):
         kept.apply_transform(rotation.T)

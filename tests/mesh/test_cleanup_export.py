@@ -212,3 +212,46 @@ def test_a_wall_round_open_floor_is_not_capped_over_the_floor_the_cameras_saw():
     assert len(kept.faces) and stats.contact_loops == 0
     closed = repair_and_decimate(kept, 10_000, fill_vertices=stats.contact_vertices)
     assert not ((closed.triangles_center[:, 2] < -0.25) & (np.abs(closed.face_normals[:, 2]) > 0.9)).any()
+
+
+def _orbit(radius: float = 2.0, elevations_deg=(20.0, 35.0), views: int = 24) -> np.ndarray:
+    """Camera centres round the centre, as the bundled example's camera path."""
+    azimuth = np.linspace(0, 2 * np.pi, views, endpoint=False)
+    elevation = np.radians(np.linspace(*elevations_deg, views))
+    return radius * np.column_stack([np.cos(azimuth) * np.cos(elevation), np.sin(azimuth) * np.cos(elevation),
+                                     np.sin(elevation)])
+
+
+def test_an_unseen_bottom_dented_up_off_the_floor_is_set_back_onto_it():
+    floor = -0.3
+    body = trimesh.creation.box(extents=(0.6, 0.5, 0.5)).subdivide().subdivide().subdivide().subdivide()
+    body.apply_translation([0, 0, floor + 0.25])
+    vertices = body.vertices.copy()
+    bottom = np.isclose(vertices[:, 2], floor)
+    x, y = vertices[bottom, 0] / 0.3, vertices[bottom, 1] / 0.25
+    vertices[bottom, 2] += 0.05 * (1 - x**2) * (1 - y**2)  # walls on the floor, the bottom carved up 5 cm
+    body.vertices = vertices
+    kept, stats = isolate_object(body.copy(), ground_height=floor, camera_centres=_orbit())
+    closed = repair_and_decimate(kept, 10_000, fill_vertices=stats.contact_vertices)
+    underside = closed.face_normals[:, 2] < -0.9
+    assert stats.hidden_vertices_lowered > 0
+    assert np.abs(closed.triangles_center[underside, 2] - floor).max() < 0.005
+    assert closed.area_faces[underside].sum() > 0.9 * 0.6 * 0.5
+    assert np.allclose(np.sort(closed.vertices[:, 2])[-10:], floor + 0.5)  # the top stays where it was
+    dented, _ = isolate_object(body.copy(), ground_height=floor)  # no cameras: the dent stays
+    assert (dented.vertices[:, 2] - floor).max(initial=0, where=dented.vertex_normals[:, 2] < -0.9) > 0.04
+
+
+def test_a_ball_keeps_its_round_bottom_where_the_cameras_see_the_floor_under_it():
+    floor, radius = -0.3, 0.3
+    ball = trimesh.creation.icosphere(subdivisions=5, radius=radius)
+    ball.apply_translation([0, 0, floor + radius + 0.025])  # clear of the ground cut's band
+    kept, stats = isolate_object(ball.copy(), ground_height=floor, camera_centres=_orbit())
+    moved = np.abs(kept.vertices[:, 2] - ball.vertices[:, 2]) > 1e-9
+    assert len(kept.vertices) == len(ball.vertices)
+    # The cameras, 20–35° up, see the floor under a ball from about a quarter of its radius off the
+    # contact point outwards; its downward-facing bottom reaches out to 0.6 of its radius.
+    downward = ball.vertex_normals[:, 2] < -0.8
+    assert np.linalg.norm(ball.vertices[downward, :2], axis=1).max() > 0.55 * radius
+    assert 0 < np.linalg.norm(kept.vertices[moved, :2], axis=1).max(initial=0) < 0.35 * radius
+    assert stats.hidden_vertices_lowered == int(moved.sum())
