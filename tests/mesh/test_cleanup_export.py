@@ -222,15 +222,21 @@ def _orbit(radius: float = 2.0, elevations_deg=(20.0, 35.0), views: int = 24) ->
                                      np.sin(elevation)])
 
 
-def test_an_unseen_bottom_dented_up_off_the_floor_is_set_back_onto_it():
-    floor = -0.3
+def _dented_box(floor: float) -> trimesh.Trimesh:
+    """A box standing on the floor, its walls down to it, its bottom carved up 5 cm in the middle."""
     body = trimesh.creation.box(extents=(0.6, 0.5, 0.5)).subdivide().subdivide().subdivide().subdivide()
     body.apply_translation([0, 0, floor + 0.25])
     vertices = body.vertices.copy()
     bottom = np.isclose(vertices[:, 2], floor)
     x, y = vertices[bottom, 0] / 0.3, vertices[bottom, 1] / 0.25
-    vertices[bottom, 2] += 0.05 * (1 - x**2) * (1 - y**2)  # walls on the floor, the bottom carved up 5 cm
+    vertices[bottom, 2] += 0.05 * (1 - x**2) * (1 - y**2)
     body.vertices = vertices
+    return body
+
+
+def test_an_unseen_bottom_dented_up_off_the_floor_is_set_back_onto_it():
+    floor = -0.3
+    body = _dented_box(floor)
     kept, stats = isolate_object(body.copy(), ground_height=floor, camera_centres=_orbit())
     closed = repair_and_decimate(kept, 10_000, fill_vertices=stats.contact_vertices)
     underside = closed.face_normals[:, 2] < -0.9
@@ -255,3 +261,22 @@ def test_a_ball_keeps_its_round_bottom_where_the_cameras_see_the_floor_under_it(
     assert np.linalg.norm(ball.vertices[downward, :2], axis=1).max() > 0.55 * radius
     assert 0 < np.linalg.norm(kept.vertices[moved, :2], axis=1).max(initial=0) < 0.35 * radius
     assert stats.hidden_vertices_lowered == int(moved.sum())
+
+
+def test_the_unseen_bottom_goes_onto_a_tilted_table_found_on_the_mesh():
+    from capture2mesh.capture.normalize import rotation_to_z
+    from capture2mesh.mesh.cleanup import find_ground_plane, isolate_on_plane
+
+    normal = np.array([np.sin(np.radians(30)), 0.0, np.cos(np.radians(30))])
+    tilt = np.eye(4)
+    tilt[:3, :3] = rotation_to_z(normal).T  # +z → normal
+    scene = trimesh.util.concatenate([_floor(-0.3, 1.6).subdivide(), _dented_box(-0.3)])
+    scene.apply_transform(tilt)
+    cameras = _orbit() @ tilt[:3, :3].T
+    plane = find_ground_plane(scene, cameras)
+    assert plane is not None
+    kept, stats = isolate_on_plane(scene, plane, camera_centres=cameras)
+    underside = kept.vertex_normals @ plane.normal < -0.9
+    assert stats.hidden_vertices_lowered > 0
+    # On the floor that isolate_object finds on the mesh's table, to its 4 mm height bins.
+    assert np.abs(kept.vertices[underside] @ plane.normal - plane.height).max() < 0.01
