@@ -149,7 +149,8 @@ def _write_results(commit: str, suffix: str, rows: list[dict], quality_rows: lis
 
 QUALITY_COLUMNS = (("unmasked CD % diag", "unmasked_cd_pct_diag"), ("masked CD % diag", "masked_cd_pct_diag"),
                    ("PSNR dB", "psnr_holdout_db"), ("masked PSNR dB", "psnr_masked_db"), ("Noise% (raw)", "noise_pct_raw"),
-                   ("export Noise%", "export_noise_pct"), ("export completeness @1 %", "export_completeness_1pct"),
+                   ("export Noise%", "export_noise_pct"), ("export faces", "export_faces"),
+                   ("export completeness @1 %", "export_completeness_1pct"),
                    ("… of the seen GT", "export_completeness_seen_1pct"),
                    ("train s", "train_s"), ("samples/s", "samples_per_s"), ("peak MB", "train_peak_mb"))
 
