@@ -6,7 +6,7 @@ Each argument is one variant: `train.*` overrides joined by commas (`-` for the 
 variant runs the preview pipeline up to `extract` in one work directory, so frames, poses and
 normalize are computed once and shared. Rows: training time and speed, held-out PSNR (whole frame
 and over the object's pixels), and the raw mesh's unmasked / masked Chamfer and Noise% (the paper's
-protocol). Writes benchmarks/results/<date>-<host>-ablation-<capture>.{json,md}.
+protocol). Writes benchmarks/results/<date>-<host>-ablation-<capture>[-<name>].{json,md}.
 """
 
 from __future__ import annotations
@@ -58,6 +58,8 @@ def main() -> None:
     parser.add_argument("--mesh", type=Path, help="Render this textured mesh instead of the bundled example object.")
     parser.add_argument("--work", type=Path, help="Work directory, kept between runs (default: results/.work/<capture>).")
     parser.add_argument("--capture", type=Path, help="An already rendered capture (default: rendered beside the work directory).")
+    parser.add_argument("--name", help="Appended to the results' file name (`…-ablation-<capture>-<name>`), so that a "
+                                       "second ablation on the same day and capture does not overwrite the first.")
     args = parser.parse_args()
     commit = _commit()
     name = args.mesh.stem.lower() if args.mesh else (args.capture.name if args.capture else "example")
@@ -72,7 +74,7 @@ def main() -> None:
     result = {"date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "host": socket.gethostname(),
               "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.platform()}",
               "commit": commit, "command": " ".join(["python", *sys.argv]), "capture": name, "rows": rows}
-    stem = f"{time.strftime('%Y-%m-%d')}-{socket.gethostname()}-ablation-{name}"
+    stem = f"{time.strftime('%Y-%m-%d')}-{socket.gethostname()}-ablation-{name}" + (f"-{args.name}" if args.name else "")
     (RESULTS / f"{stem}.json").write_text(json.dumps(result, indent=2) + "\n")
     lines = [f"# Hi-NeuS ablation on {name}, {result['date']}", "", f"- machine: {result['machine']}",
              f"- commit: {commit}", f"- command: `{result['command']}`", "", *table(rows)]
