@@ -28,7 +28,7 @@ class CleanupParams:
 
 class CleanupStage(Stage):
     name = "cleanup"
-    version = "10"
+    version = "11"
     summary = "Remove ground, floaters and background shell; repair; decimate to the detail budget."
     Params = CleanupParams
     inputs = ("extract", "normalize", "frames")

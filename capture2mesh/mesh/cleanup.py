@@ -140,15 +140,16 @@ def ground_remnants(mesh: trimesh.Trimesh, floor_top: float, lift: float = 0.08,
 
 def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_radius: float = 0.5,
                    shell_radius: float = 0.97, ground_band: float = 0.02, min_fraction: float = 0.01,
-                   close_bottom: bool = True, camera_centres: np.ndarray | None = None
-                   ) -> tuple[trimesh.Trimesh, IsolationStats]:
+                   close_bottom: bool = True, camera_centres: np.ndarray | None = None,
+                   min_object_share: float = 0.02) -> tuple[trimesh.Trimesh, IsolationStats]:
     """In unit-sphere coordinates (z up): the components near the centre, above the ground.
 
     - faces with all vertices within `ground_band` of the ground plane (or below it) go, the plane
       found on the mesh's own floor (`find_floor`), and so do flat faces of its raised patches and
       the low bumps of the ground outside the object's footprint (`ground_remnants`);
     - components reaching past `shell_radius` (the background shell) go; if that leaves nothing
-      (the object is joined to the shell), the mesh is cut at `shell_radius` instead;
+      but parts under `min_object_share` of the faces while a component joined to the shell comes
+      near the centre (the object is joined to the shell), the mesh is cut at `shell_radius` instead;
     - of the rest, a component is kept when it comes within `centre_radius` of the centre and has at
       least `min_fraction` of the largest such component's faces (floaters are small or far);
     - with `close_bottom`, the loops the ground cut leaves at the object's foot are lowered onto the
@@ -175,8 +176,9 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_ra
     parts = mesh.split(only_watertight=False) if len(mesh.faces) else []
     candidates = _near_centre(parts, centre_radius, shell_radius)
     cut_at_shell = False
-    if not candidates and len(mesh.faces):
-        # The object is joined to the shell (no ground cut them apart): cut at the shell instead.
+    if _joined_to_shell(parts, candidates, centre_radius, shell_radius, min_object_share * len(mesh.faces)):
+        # The object is joined to the shell (no ground cut them apart), and what stays clear of the
+        # shell near the centre is at most a floater: cut at the shell instead.
         inside = (np.linalg.norm(mesh.vertices, axis=1) < shell_radius)[mesh.faces].all(axis=1)
         if inside.any():
             parts = mesh.submesh([np.flatnonzero(inside)], append=True).split(only_watertight=False)
@@ -261,6 +263,16 @@ def _seen(mesh: trimesh.Trimesh, points: np.ndarray, normals: np.ndarray, camera
         if len(rows):
             seen[rows] = ~mesh.ray.intersects_any(points[rows], towards[rows])
     return seen
+
+
+def _joined_to_shell(parts: list[trimesh.Trimesh], candidates: list[trimesh.Trimesh], centre_radius: float,
+                     shell_radius: float, min_object_faces: float) -> bool:
+    """Whether the object is part of a component that reaches the shell: no candidate clear of the
+    shell is object-sized, and some component past the shell comes within `centre_radius`."""
+    if any(len(part.faces) >= min_object_faces for part in candidates):
+        return False
+    return any(np.linalg.norm(part.vertices, axis=1).max() > shell_radius
+               and np.linalg.norm(part.vertices, axis=1).min() <= centre_radius for part in parts)
 
 
 def _near_centre(parts: list[trimesh.Trimesh], centre_radius: float, shell_radius: float) -> list[trimesh.Trimesh]:

@@ -153,6 +153,11 @@ def test_an_object_joined_to_the_background_shell_is_cut_from_it():
     spiked_faces = int((body.faces == spike).any(axis=1).sum())
     kept, stats = isolate_object(body, ground_height=None)
     assert stats.cut_at_shell and len(kept.faces) == len(body.faces) - spiked_faces
+    # a floater clear of the shell near the centre is not taken for the object
+    floater = trimesh.creation.icosphere(subdivisions=1, radius=0.02)
+    floater.apply_translation([0.0, 0.0, -0.4])
+    kept, stats = isolate_object(trimesh.util.concatenate([body, floater]), ground_height=None)
+    assert stats.cut_at_shell and len(kept.faces) == len(body.faces) - spiked_faces + len(floater.faces)
     # an object clear of the shell is kept whole, with nothing cut
     whole, clear = isolate_object(trimesh.creation.icosphere(subdivisions=4, radius=0.3), ground_height=None)
     assert not clear.cut_at_shell and len(whole.faces) == 5120
