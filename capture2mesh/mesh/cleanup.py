@@ -254,7 +254,8 @@ def hidden_underside(mesh: trimesh.Trimesh, floor: float, camera_centres: np.nda
 
 
 def _seen(mesh: trimesh.Trimesh, points: np.ndarray, normals: np.ndarray, camera_centres: np.ndarray) -> np.ndarray:
-    """Which points some camera sees: facing it, with no part of `mesh` on the way."""
+    """Which points some camera sees: facing it, with no part of `mesh` on the way. The image's
+    bounds are not checked (an orbit keeps the object in frame); that errs towards seen."""
     seen = np.zeros(len(points), bool)
     for centre in camera_centres:
         towards = centre - points
