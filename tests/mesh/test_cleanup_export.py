@@ -228,7 +228,7 @@ def _orbit(radius: float = 2.0, elevations_deg=(20.0, 35.0), views: int = 24) ->
 
 
 def _dented_box(floor: float) -> trimesh.Trimesh:
-    """A box standing on the floor, its walls down to it, its bottom carved up 5 cm in the middle."""
+    """A box standing on the floor, its walls down to it, its bottom carved up 0.05 in the middle."""
     body = trimesh.creation.box(extents=(0.6, 0.5, 0.5)).subdivide().subdivide().subdivide().subdivide()
     body.apply_translation([0, 0, floor + 0.25])
     vertices = body.vertices.copy()
@@ -283,5 +283,5 @@ def test_the_unseen_bottom_goes_onto_a_tilted_table_found_on_the_mesh():
     kept, stats = isolate_on_plane(scene, plane, camera_centres=cameras)
     underside = kept.vertex_normals @ plane.normal < -0.9
     assert stats.hidden_vertices_lowered > 0
-    # On the floor that isolate_object finds on the mesh's table, to its 4 mm height bins.
+    # On the floor that isolate_object finds on the mesh's table, to its 0.004-high bins.
     assert np.abs(kept.vertices[underside] @ plane.normal - plane.height).max() < 0.01
