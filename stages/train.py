@@ -53,6 +53,10 @@ class TrainParams:
     hi_neus: bool = setting(True, "The Hi-NeuS refinement; false trains the plain backbone (the baseline).")
     buffer_resolution: int = setting(64, "Hi-NeuS grid-buffer resolution (32, 64 or 128).")
     refresh_every: int = setting(10, "Steps accumulated before the buffer is refreshed.")
+    buffer_average: Literal["rays", "samples"] = setting(
+        "samples", "What divides a buffer cell's summed weight (eq. 6's n_i): its samples, or the rays with samples in it "
+                   "(Alg. 1's ray hits). On the example, rays gave held-out / masked PSNR +0.03 / +0.08 dB on seed 0 and "
+                   "−0.06 / −0.24 dB on seed 1, Noise% alike (ablation of 2026-12-15): not the default.")
     geo_start: int = setting(400, "Step at which L_geo switches on.")
     geo_stop: int = setting(0, "Step from which L_geo is off again, the last steps left to the photometric loss (0: never). "
                                "On the bunny, 1000 or 1200 did not bring back the PSNR L_geo cost (ablation of 2026-12-14).")
@@ -103,7 +107,8 @@ def train_config(params: TrainParams, native_bfloat16: bool = False) -> TrainCon
                             background_samples=params.background_samples, anneal_steps=params.anneal_steps,
                             color_min_weight=params.color_min_weight),
         hi_neus=HiNeusConfig(enabled=params.hi_neus, resolution=params.buffer_resolution,
-                             refresh_every=params.refresh_every, start_step=params.geo_start, stop_step=params.geo_stop,
+                             refresh_every=params.refresh_every,
+                             buffer_average=params.buffer_average, start_step=params.geo_start, stop_step=params.geo_stop,
                              w_geo=params.w_geo, queries=params.geo_queries,
                              margin=params.geo_margin, margin_mode=params.geo_hinge, contrast=params.geo_contrast, points=params.geo_points,
                              w_surf=params.w_surf, w_global=params.w_global, reverse_weight=params.geo_reverse),
@@ -112,7 +117,7 @@ def train_config(params: TrainParams, native_bfloat16: bool = False) -> TrainCon
 
 class TrainStage(Stage):
     name = "train"
-    version = "7"
+    version = "8"
     summary = "Train the SDF and colour fields with Hi-NeuS (no masks)."
     Params = TrainParams
     inputs = ("normalize",)

@@ -83,6 +83,10 @@ class HiNeusConfig:
     """Grid-buffer resolution over [−1, 1]³ (paper: 32 / 64 / 128)."""
     refresh_every: int = 20
     """Steps (≈ views) accumulated before the buffer is refreshed (eq. 6)."""
+    buffer_average: Literal["rays", "samples"] = "samples"
+    """The n_i of eq. 6 that divides a cell's Σ w: its samples, or the rays with samples in it
+    (Alg. 1's "ray hits"; per sample, a surface seen at a grazing angle weighs less, as each ray
+    spreads its weight over many samples there; hi_neus.GridBuffer)."""
     contrast: float = 1.0
     """δ of the contrast w' = max(w + δ(w − mean w), 0) (suppl.)."""
     points: int = 1024

@@ -15,7 +15,7 @@ from capture2mesh.neural.native import grid as native_grid
 
 @dataclass
 class BufferState:
-    """A refreshed buffer: per-cell mean weight w_t and mean SDF f(x_t) over ray hits (eq. 6)."""
+    """A refreshed buffer: per-cell weight w_t and mean SDF f(x_t) (eq. 6)."""
 
     weights: torch.Tensor  # R³
     sdf: torch.Tensor  # R³
@@ -26,39 +26,54 @@ def cell_index(points: torch.Tensor, resolution: int) -> tuple[torch.Tensor, tor
     """Flat index of each point's cell in the R³ grid over [−1, 1]³, and whether it is inside."""
     inside = (points.abs() < 1.0).all(-1)
     cell = ((points.clamp(-1 + 1e-6, 1 - 1e-6) + 1) / 2 * resolution).long()
-    return cell[:, 0] + resolution * (cell[:, 1] + resolution * cell[:, 2]), inside
+    return cell[..., 0] + resolution * (cell[..., 1] + resolution * cell[..., 2]), inside
 
 
 class GridBuffer:
-    """Accumulates Σ w, Σ f and hit counts per cell of [−1, 1]³ (the compiled kernel on the CPU, else index_add_)."""
+    """Accumulates Σ w, Σ f, sample hits and ray hits per cell of [−1, 1]³ (the compiled kernel on
+    the CPU, else index_add_).
 
-    def __init__(self, resolution: int, device: torch.device):
-        self.resolution = resolution
+    `average` (HiNeusConfig.buffer_average) picks the n_i of eq. 6 that divides Σ w: "rays", the
+    rays with samples in the cell (Alg. 1: "ray-grid intersection ... to get n hits"), so w_t is the
+    mean share of a crossing ray's opacity the cell takes, whatever the sample density there; or
+    "samples", the samples in the cell. A surface seen at a grazing angle spreads each ray's weight
+    over many samples, which the per-sample mean discounts. f(x_t) is always the per-sample mean."""
+
+    def __init__(self, resolution: int, device: torch.device, average: str = "samples"):
+        self.resolution, self.average = resolution, average
         cells = resolution ** 3
         self.weight_sum = torch.zeros(cells, device=device)
         self.sdf_sum = torch.zeros(cells, device=device)
         self.hits = torch.zeros(cells, device=device)
+        self.ray_hits = torch.zeros(cells, device=device)
 
     @torch.no_grad()
     def record(self, points: torch.Tensor, weights: torch.Tensor, sdf: torch.Tensor) -> None:
+        """One batch of rays: points rays × samples × 3, sorted along each ray; weights, sdf rays × samples."""
+        samples_per_ray = points.shape[-2]
         points, weights, sdf = points.reshape(-1, 3), weights.reshape(-1), sdf.reshape(-1)
         kernel = native_grid.load() if points.device.type == "cpu" else None
         if kernel is not None:  # one pass in C, 0.16 ms; the PyTorch path below took 0.5–1.5 ms per step
-            kernel.buffer_record(*(t.float().contiguous() for t in (points, weights, sdf)), self.resolution,
-                                 self.weight_sum, self.sdf_sum, self.hits)
+            kernel.buffer_record(*(t.float().contiguous() for t in (points, weights, sdf)), samples_per_ray,
+                                 self.resolution, self.weight_sum, self.sdf_sum, self.hits, self.ray_hits)
             return
         index, inside = cell_index(points, self.resolution)
         counted = inside.to(self.hits.dtype)  # a point outside adds 0 to its clamped cell (no boolean gather)
         self.weight_sum.index_add_(0, index, weights.float() * counted)
         self.sdf_sum.index_add_(0, index, sdf.float() * counted)
         self.hits.index_add_(0, index, counted)
+        # a ray's samples in one cell are consecutive (a line meets a convex cell once): count the first
+        along = torch.where(inside, index, torch.full_like(index, -1)).reshape(-1, samples_per_ray)
+        first = torch.ones_like(along, dtype=torch.bool)
+        first[:, 1:] = along[:, 1:] != along[:, :-1]
+        self.ray_hits.index_add_(0, index, (first.reshape(-1) & inside).to(self.hits.dtype))
 
     def refresh(self) -> BufferState:
-        """The averages so far (w_t = Σ w_i / n_i, f(x_t) = Σ f(x_i) / n_i), then start anew."""
+        """The averages so far (w_t = Σ w_i / n_i, f(x_t) = Σ f(x_i) / samples), then start anew."""
         valid = self.hits > 0
-        count = self.hits.clamp_min(1)
-        state = BufferState(self.weight_sum / count, self.sdf_sum / count, valid)
-        for tensor in (self.weight_sum, self.sdf_sum, self.hits):
+        count = (self.ray_hits if self.average == "rays" else self.hits).clamp_min(1)
+        state = BufferState(self.weight_sum / count, self.sdf_sum / self.hits.clamp_min(1), valid)
+        for tensor in (self.weight_sum, self.sdf_sum, self.hits, self.ray_hits):
             tensor.zero_()
         return state
 

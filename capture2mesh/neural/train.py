@@ -82,7 +82,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         optimizer.load_state_dict(state["optimizer"])
         start = int(state["step"])
     generator = torch.Generator(device).manual_seed(config.seed + start)
-    buffer = hi_neus.GridBuffer(config.hi_neus.resolution, device)
+    buffer = hi_neus.GridBuffer(config.hi_neus.resolution, device, config.hi_neus.buffer_average)
     previous: hi_neus.BufferState | None = None
     sampler: hi_neus.TargetSampler | None = None
     history: list[dict] = []

@@ -50,16 +50,34 @@ def test_sharp_sdf_puts_all_weight_at_the_surface_crossing():
     assert weights.sum().item() > 0.99 and abs(t[0, weights.argmax()].item() - 1.0) < 0.011
 
 
-def test_buffer_averages_per_cell_over_hits():
-    buffer = hi_neus.GridBuffer(4, torch.device("cpu"))
-    points = torch.tensor([[0.1, 0.1, 0.1], [0.2, 0.2, 0.2], [-0.9, -0.9, -0.9], [1.5, 0.0, 0.0]])
-    buffer.record(points, torch.tensor([0.2, 0.6, 1.0, 5.0]), torch.tensor([0.01, 0.03, -0.2, 9.0]))
-    state = buffer.refresh()
+@pytest.mark.parametrize("native", [True, False])
+def test_buffer_averages_weights_per_ray_or_per_sample(native, monkeypatch):
+    from capture2mesh.neural.native import grid as native_grid
+
+    if not native:
+        monkeypatch.setattr(native_grid, "load", lambda: None)
+    # two rays of four samples, sorted along each; ray 0 puts two samples in a cell ray 1 has one
+    # sample in, ray 1 two in a cell of its own
+    points = torch.tensor([[[0.1, 0.1, 0.1], [0.2, 0.2, 0.2], [-0.9, -0.9, -0.9], [1.5, 0.0, 0.0]],
+                           [[0.15, 0.1, 0.1], [0.6, 0.6, 0.6], [0.9, 0.9, 0.9], [1.5, 0.0, 0.0]]])
+    weights = torch.tensor([[0.2, 0.6, 1.0, 5.0], [0.4, 0.3, 0.5, 5.0]])
+    sdf = torch.tensor([[0.01, 0.03, -0.2, 9.0], [0.05, 0.0, 0.0, 9.0]])
     index, inside = hi_neus.cell_index(points, 4)
-    assert inside.tolist() == [True, True, True, False]
-    assert math.isclose(state.weights[index[0]].item(), 0.4, rel_tol=1e-6)  # (0.2 + 0.6) / 2 hits
-    assert math.isclose(state.sdf[index[0]].item(), 0.02, rel_tol=1e-5)
-    assert int(state.valid.sum()) == 2 and buffer.hits.sum().item() == 0  # refreshed: empty again
+    assert inside[:, 3].tolist() == [False, False] and index[0, 0] == index[0, 1] == index[1, 0]
+    states = {}
+    for average in ("rays", "samples"):
+        buffer = hi_neus.GridBuffer(4, torch.device("cpu"), average)
+        buffer.record(points, weights, sdf)
+        states[average] = buffer.refresh()
+        assert buffer.hits.sum().item() == 0 and buffer.ray_hits.sum().item() == 0  # refreshed: empty again
+    shared = index[0, 0]
+    assert math.isclose(states["rays"].weights[shared].item(), 0.6, rel_tol=1e-6)  # (0.2 + 0.6 + 0.4) / 2 rays
+    assert math.isclose(states["samples"].weights[shared].item(), 0.4, rel_tol=1e-6)  # 1.2 / 3 samples
+    assert math.isclose(states["rays"].weights[index[1, 1]].item(), 0.8, rel_tol=1e-6)  # one ray, two samples
+    assert math.isclose(states["samples"].weights[index[1, 1]].item(), 0.4, rel_tol=1e-6)
+    for state in states.values():
+        assert math.isclose(state.sdf[shared].item(), 0.03, rel_tol=1e-5)  # per sample either way
+        assert int(state.valid.sum()) == 3  # the shared cell, (−0.9…), (0.6…) with (0.9…)
 
 
 def test_the_compiled_buffer_record_sums_as_the_pytorch_path(monkeypatch):
@@ -75,8 +93,9 @@ def test_the_compiled_buffer_record_sums_as_the_pytorch_path(monkeypatch):
     reference = hi_neus.GridBuffer(16, torch.device("cpu"))
     reference.record(points, weights, sdf)
     assert 0 < compiled.hits.sum() < points.shape[0] * points.shape[1]
+    assert 0 < compiled.ray_hits.sum() < compiled.hits.sum()
     for mine, theirs in ((compiled.weight_sum, reference.weight_sum), (compiled.sdf_sum, reference.sdf_sum),
-                         (compiled.hits, reference.hits)):
+                         (compiled.hits, reference.hits), (compiled.ray_hits, reference.ray_hits)):
         torch.testing.assert_close(mine, theirs, atol=1e-5, rtol=1e-5)
 
 

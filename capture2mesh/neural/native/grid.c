@@ -200,15 +200,24 @@ void grid_input_gradient_backward(const float *x, int64_t n, const float *table,
 }
 
 /* The Hi-NeuS grid buffer's accumulation (hi_neus.GridBuffer.record): each sample inside [−1, 1]³
- * adds its weight, its SDF and one hit to the sums of its cell of the R³ grid, the cell index
- * cx + R (cy + R cz) as hi_neus.cell_index computes it; samples outside add nothing. One thread:
- * samples of one ray share cells, so threads would contend for the same sums. */
-void grid_buffer_record(const float *points, const float *weights, const float *sdf, int64_t n, int resolution,
-                        float *weight_sum, float *sdf_sum, float *hits) {
+ * adds its weight, its SDF and one sample hit to the sums of its cell of the R³ grid, the cell
+ * index cx + R (cy + R cz) as hi_neus.cell_index computes it; samples outside add nothing. The
+ * samples come ray by ray (samples_per_ray each, sorted along the ray): a ray adds one ray hit to
+ * each cell it has samples in. A line meets a convex cell in one interval, so the samples of one
+ * ray in one cell are consecutive and a change of cell is a new hit. One thread: samples of one
+ * ray share cells, so threads would contend for the same sums. */
+void grid_buffer_record(const float *points, const float *weights, const float *sdf, int64_t n,
+                        int64_t samples_per_ray, int resolution, float *weight_sum, float *sdf_sum,
+                        float *hits, float *ray_hits) {
     const float half = 0.5f * (float)resolution;
+    int64_t previous = -1;
     for (int64_t i = 0; i < n; i++) {
+        if (i % samples_per_ray == 0) previous = -1;
         const float *p = points + 3 * i;
-        if (!(fabsf(p[0]) < 1.0f && fabsf(p[1]) < 1.0f && fabsf(p[2]) < 1.0f)) continue;
+        if (!(fabsf(p[0]) < 1.0f && fabsf(p[1]) < 1.0f && fabsf(p[2]) < 1.0f)) {
+            previous = -1;
+            continue;
+        }
         int64_t cell[3];
         for (int d = 0; d < 3; d++) {
             int64_t c = (int64_t)((p[d] + 1.0f) * half);
@@ -218,5 +227,7 @@ void grid_buffer_record(const float *points, const float *weights, const float *
         weight_sum[index] += weights[i];
         sdf_sum[index] += sdf[i];
         hits[index] += 1.0f;
+        if (index != previous) ray_hits[index] += 1.0f;
+        previous = index;
     }
 }

@@ -93,7 +93,7 @@ class GridKernel:
             "grid_input_gradient": layout + [pointer, pointer, count],
             "grid_input_gradient_backward": layout + [pointer, pointer, pointer, pointer, count],
         }
-        signatures["grid_buffer_record"] = [pointer, pointer, pointer, size, count, pointer, pointer, pointer]
+        signatures["grid_buffer_record"] = [pointer, pointer, pointer, size, size, count, pointer, pointer, pointer, pointer]
         for name, arguments in signatures.items():
             getattr(library, name).argtypes = arguments
             getattr(library, name).restype = None
@@ -134,12 +134,15 @@ class GridKernel:
         return grad_table, grad_s
 
 
-    def buffer_record(self, points: torch.Tensor, weights: torch.Tensor, sdf: torch.Tensor, resolution: int,
-                      weight_sum: torch.Tensor, sdf_sum: torch.Tensor, hits: torch.Tensor) -> None:
-        """Adds each sample's weight, SDF and one hit to its cell's sums (hi_neus.GridBuffer.record):
-        all CPU float32; points N × 3, weights and sdf N, the sums R³, contiguous."""
-        self._library.grid_buffer_record(_pointer(points), _pointer(weights), _pointer(sdf), len(points), resolution,
-                                         _pointer(weight_sum), _pointer(sdf_sum), _pointer(hits))
+    def buffer_record(self, points: torch.Tensor, weights: torch.Tensor, sdf: torch.Tensor, samples_per_ray: int,
+                      resolution: int, weight_sum: torch.Tensor, sdf_sum: torch.Tensor, hits: torch.Tensor,
+                      ray_hits: torch.Tensor) -> None:
+        """Adds each sample's weight, SDF and one hit to its cell's sums, and each ray one ray hit
+        per cell it has samples in (hi_neus.GridBuffer.record): all CPU float32; points N × 3 ray
+        by ray, weights and sdf N, the sums R³, contiguous."""
+        self._library.grid_buffer_record(_pointer(points), _pointer(weights), _pointer(sdf), len(points),
+                                         samples_per_ray, resolution, _pointer(weight_sum), _pointer(sdf_sum),
+                                         _pointer(hits), _pointer(ray_hits))
 
 
 class GridMeta:
