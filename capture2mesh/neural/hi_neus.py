@@ -68,6 +68,14 @@ class GridBuffer:
         first[:, 1:] = along[:, 1:] != along[:, :-1]
         self.ray_hits.index_add_(0, index, (first.reshape(-1) & inside).to(self.hits.dtype))
 
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """The sums so far, for a checkpoint: a resumed run goes on with the same window."""
+        return {"weight_sum": self.weight_sum, "sdf_sum": self.sdf_sum, "hits": self.hits, "ray_hits": self.ray_hits}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        for name, tensor in state.items():
+            getattr(self, name).copy_(tensor)
+
     def refresh(self) -> BufferState:
         """The averages so far (w_t = Σ w_i / n_i, f(x_t) = Σ f(x_i) / samples), then start anew."""
         valid = self.hits > 0

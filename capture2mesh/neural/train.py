@@ -56,9 +56,18 @@ def learning_rate_factor(step: int, config: TrainConfig) -> float:
     return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
 
 
-def _save_checkpoint(path: Path, step: int, fields: Fields, optimizer: torch.optim.Optimizer) -> None:
+def _save_checkpoint(path: Path, step: int, fields: Fields, optimizer: torch.optim.Optimizer,
+                     generator: torch.Generator, buffer: hi_neus.GridBuffer,
+                     previous: hi_neus.BufferState | None) -> None:
+    """Everything the next steps depend on, so that a resumed run takes the very steps the
+    uninterrupted one would: the random generator's state and the Hi-NeuS buffer (its open window
+    and the last refreshed state) as well as the model and the optimizer."""
+    state = {"step": step, "fields": fields.state_dict(), "optimizer": optimizer.state_dict(),
+             "generator": generator.get_state(), "buffer": buffer.state_dict()}
+    if previous is not None:
+        state["previous"] = {"weights": previous.weights, "sdf": previous.sdf, "valid": previous.valid}
     temporary = path.with_suffix(".tmp")
-    torch.save({"step": step, "fields": fields.state_dict(), "optimizer": optimizer.state_dict()}, temporary)
+    torch.save(state, temporary)
     os.replace(temporary, path)  # atomic: a kill never leaves a half-written checkpoint
 
 
@@ -76,15 +85,20 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
     base_rates = [group["lr"] for group in optimizer.param_groups]
     checkpoint = resume_dir / CHECKPOINT
     start = 0
+    generator = torch.Generator(device).manual_seed(config.seed)
+    buffer = hi_neus.GridBuffer(config.hi_neus.resolution, device, config.hi_neus.buffer_average)
+    previous: hi_neus.BufferState | None = None
+    sampler: hi_neus.TargetSampler | None = None
     if checkpoint.exists():
         state = torch.load(checkpoint, map_location=device, weights_only=True)
         fields.load_state_dict(state["fields"])
         optimizer.load_state_dict(state["optimizer"])
         start = int(state["step"])
-    generator = torch.Generator(device).manual_seed(config.seed + start)
-    buffer = hi_neus.GridBuffer(config.hi_neus.resolution, device, config.hi_neus.buffer_average)
-    previous: hi_neus.BufferState | None = None
-    sampler: hi_neus.TargetSampler | None = None
+        generator.set_state(state["generator"].cpu())
+        buffer.load_state_dict(state["buffer"])
+        if "previous" in state:
+            previous = hi_neus.BufferState(**state["previous"])
+            sampler = hi_neus.TargetSampler(previous, config.hi_neus.resolution, config.hi_neus.contrast)
     history: list[dict] = []
     log_path = resume_dir / "train_log.jsonl"
     samples_per_ray = config.render.coarse_samples + config.render.fine_samples
@@ -146,7 +160,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
             with open(log_path, "a") as handle:
                 handle.write(json.dumps(terms) + "\n")
         if (step + 1) % config.checkpoint_every == 0:
-            _save_checkpoint(checkpoint, step + 1, fields, optimizer)
+            _save_checkpoint(checkpoint, step + 1, fields, optimizer, generator, buffer, previous)
         if preview and (step + 1) % config.preview_every == 0:
             save_normal_map(resume_dir / "previews" / f"step_{step + 1:06d}.png",
                             normal_map(fields, preview[0], config.render))

@@ -63,15 +63,27 @@ def test_the_held_out_psnr_of_a_model_is_the_same_at_every_evaluation(unit_captu
     assert figures[0] == figures[1]
 
 
-def test_a_killed_run_resumes_from_its_last_checkpoint(unit_capture, tmp_path):
-    resume = tmp_path / "resume"
-    resume.mkdir()
-    train(unit_capture, resume, replace(TINY, steps=3), torch.device("cpu"))
-    assert (resume / CHECKPOINT).exists()
-    result = train(unit_capture, resume, TINY, torch.device("cpu"))[1]
-    assert result.resumed_from == 3 and result.steps == 6
+class _Killed(Exception):
+    pass
+
+
+def test_a_killed_run_resumes_from_its_last_checkpoint_as_if_never_stopped(unit_capture, tmp_path):
+    def kill_after_step_4(step: int, terms: dict) -> None:
+        if step == 4:  # the checkpoint of step 3 is the last; the Hi-NeuS buffer's window is open there
+            raise _Killed
+
+    resume, whole = tmp_path / "resume", tmp_path / "whole"
+    resume.mkdir(), whole.mkdir()
+    with pytest.raises(_Killed):
+        train(unit_capture, resume, TINY, torch.device("cpu"), on_step=kill_after_step_4)
     state = torch.load(resume / CHECKPOINT, weights_only=True)
-    assert state["step"] == 6
+    assert state["step"] == 3 and state["buffer"]["hits"].sum() > 0
+    resumed_fields, result = train(unit_capture, resume, TINY, torch.device("cpu"))
+    assert result.resumed_from == 3 and result.steps == 6
+    assert torch.load(resume / CHECKPOINT, weights_only=True)["step"] == 6
+    whole_fields = train(unit_capture, whole, TINY, torch.device("cpu"))[0]
+    for (name, mine), theirs in zip(resumed_fields.state_dict().items(), whole_fields.state_dict().values()):
+        assert torch.equal(mine, theirs), name  # the same steps: the same model, to the bit
 
 
 @pytest.mark.parametrize("model", [
