@@ -77,6 +77,11 @@ class TrainParams:
     geo_reverse: float = setting(0.0, "Weight of L_cd's target → pulled-point half (eq. 7, bidirectional: 1, as the full preset; "
                                       "0: one-sided, each pulled point goes to its nearest target). 0 at the CPU budget: "
                                       "the same held-out PSNR, Noise% and Chamfer on the example and the bunny, 2–3 ms less per step.")
+    geo_project: bool = setting(
+        False, "Move each drawn L_geo target onto the current surface (at most a buffer cell). On the example "
+               "(ablation of 2026-12-15, seeds 0 / 1): at geo_margin 1, held-out PSNR 25.46 / 25.19 dB, masked 28.68 / "
+               "28.58, Noise% 23.4 / 0 (off: 25.46 / 25.18, 28.76 / 28.08, 24.8 / 0); at geo_margin 0.5, Noise% 5.4 / 0 "
+               "but PSNR 25.23 / 25.19 (the ground goes): not the default.")
     geo_points: int = setting(1024, "Pulled points x_q and targets x_t per step (each of the two sets).")
     geo_contrast: float = setting(1.0, "δ of the buffer's contrast w' = max(w + δ(w − mean w), 0) before targets are drawn "
                                        "(0: targets follow the averaged weights as they are).")
@@ -111,7 +116,8 @@ def train_config(params: TrainParams, native_bfloat16: bool = False) -> TrainCon
                              buffer_average=params.buffer_average, start_step=params.geo_start, stop_step=params.geo_stop,
                              w_geo=params.w_geo, queries=params.geo_queries,
                              margin=params.geo_margin, margin_mode=params.geo_hinge, contrast=params.geo_contrast, points=params.geo_points,
-                             w_surf=params.w_surf, w_global=params.w_global, reverse_weight=params.geo_reverse),
+                             w_surf=params.w_surf, w_global=params.w_global, reverse_weight=params.geo_reverse,
+                             project_targets=params.geo_project),
     )
 
 

@@ -123,6 +123,10 @@ class HiNeusConfig:
     point still goes to its nearest target (unseen surfaces vanish), but no target drags its
     nearest pulled point to itself, which, where few queries land on the object, pulls ground
     toward it."""
+    project_targets: bool = False
+    """Move each drawn target onto the current surface (one pulling step, at most a cell): targets
+    lie on the seen surface rather than anywhere in their cell, so a smaller margin does not pull
+    the surface toward the jitter."""
     detach_pull_gradient: bool = False
     """Detach ∇f in the pulling step x_q = x − f ∇f/|∇f| (eq. 4); False lets both terms learn."""
 

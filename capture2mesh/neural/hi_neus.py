@@ -116,6 +116,15 @@ class TargetSampler:
         return (ijk + jitter) / r * 2 - 1
 
 
+def onto_surface(field: SDFField, targets: torch.Tensor, max_shift: float) -> torch.Tensor:
+    """Targets moved onto the current zero level set by one pulling step (eq. 4 applied to x_t),
+    by at most `max_shift` (a buffer cell): a jittered target then lies on the surface its cell
+    holds, not anywhere in the cell's volume (HiNeusConfig.project_targets)."""
+    sdf, _, gradient = field.with_gradient(targets, create_graph=False)
+    direction = gradient / gradient.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    return (targets - sdf.reshape(-1, 1).clamp(-max_shift, max_shift) * direction).detach()
+
+
 def pick_queries(weights: torch.Tensor, config: HiNeusConfig, generator: torch.Generator | None) -> torch.Tensor:
     """Indices of the ray samples that are pulled to surface points x_q (HiNeusConfig.queries)."""
     if config.queries == "weights":

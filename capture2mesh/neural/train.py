@@ -128,6 +128,8 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
             buffer.record(out.points.detach(), out.weights.detach(), out.sdf.detach())
             if sampler is not None and step >= config.hi_neus.start_step:
                 targets = sampler.draw(config.hi_neus.points, generator)
+                if targets is not None and config.hi_neus.project_targets:
+                    targets = hi_neus.onto_surface(fields.sdf, targets, 2.0 / config.hi_neus.resolution)
                 if targets is not None:
                     pick = hi_neus.pick_queries(out.weights.detach().reshape(-1), config.hi_neus, generator)
                     loss_geo, geo_terms = hi_neus.geometric_loss(

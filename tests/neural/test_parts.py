@@ -128,6 +128,17 @@ def test_pulling_an_exact_sdf_lands_on_the_surface_and_the_loss_sees_it():
     assert near.item() < 0.01 < far.item()
 
 
+def test_targets_go_onto_the_surface_by_at_most_the_shift():
+    field = SDFField(FieldConfig(init_radius=0.5, grid=GridConfig(levels=2, log2_table=10, max_resolution=8)))
+    with torch.no_grad():
+        field.net[-1].weight.zero_()  # exactly the sphere of radius 0.5
+    direction = torch.nn.functional.normalize(torch.randn(300, 3, generator=torch.Generator().manual_seed(0)), dim=-1)
+    near = direction * (0.5 + torch.linspace(-0.02, 0.02, 300)[:, None])  # within a cell of 1/32
+    assert torch.allclose(hi_neus.onto_surface(field, near, 1 / 32).norm(dim=-1), torch.full((300,), 0.5), atol=1e-5)
+    far = direction * 0.7  # farther than the shift allows: moved by the shift only
+    assert torch.allclose(hi_neus.onto_surface(field, far, 1 / 32).norm(dim=-1), torch.full((300,), 0.7 - 1 / 32), atol=1e-5)
+
+
 def test_fields_move_to_a_device_as_one_module():
     fields = Fields(FieldConfig(grid=GridConfig(levels=2, log2_table=10, max_resolution=8)))
     assert {p.device.type for p in fields.parameters()} == {"cpu"}
