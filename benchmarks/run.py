@@ -42,11 +42,13 @@ SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
 def _commit() -> str:
+    """HEAD's short hash; in a copy of the tree without .git (an ablation run beside ongoing
+    edits), the CAPTURE2MESH_COMMIT the copy was made from."""
     try:
         return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                               cwd=Path(__file__).parent, check=True).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+        return os.environ.get("CAPTURE2MESH_COMMIT", "unknown")
 
 
 def _pipeline(source: Path, work: Path, until: str | None = "normalize", preset: str = "preview") -> tuple[float, dict]:

@@ -82,7 +82,12 @@ class TrainParams:
                "(ablation of 2026-12-15, seeds 0 / 1): at geo_margin 1, held-out PSNR 25.46 / 25.19 dB, masked 28.68 / "
                "28.58, Noise% 23.4 / 0 (off: 25.46 / 25.18, 28.76 / 28.08, 24.8 / 0); at geo_margin 0.5, Noise% 5.4 / 0 "
                "but PSNR 25.23 / 25.19 (the ground goes): not the default.")
-    geo_points: int = setting(1024, "Pulled points x_q and targets x_t per step (each of the two sets).")
+    geo_points: int = setting(1024, "Pulled points x_q per step, and targets x_t unless geo_targets is set.")
+    geo_targets: int = setting(0, "Targets x_t drawn per step (0: geo_points). More targets lie closer together on a seen "
+                                  "surface, so fewer of its points are pulled toward a target beside them. 4096 on the "
+                                  "example (ablation of 2026-12-16): held-out PSNR 25.42 / 25.16 dB on seeds 0 / 1 (default "
+                                  "25.34 / 25.12, plain 25.55 / 25.19), but raw Noise% 27.2 on seed 0 (default 19.8, plain "
+                                  "38.0): not the default.")
     geo_contrast: float = setting(1.0, "δ of the buffer's contrast w' = max(w + δ(w − mean w), 0) before targets are drawn "
                                        "(0: targets follow the averaged weights as they are).")
     w_surf: float = setting(0.0, "Weight of L_surf (eq. 9: pulled points should have f = 0) inside L_geo. 0 by default: at our "
@@ -115,7 +120,7 @@ def train_config(params: TrainParams, native_bfloat16: bool = False) -> TrainCon
                              refresh_every=params.refresh_every,
                              buffer_average=params.buffer_average, start_step=params.geo_start, stop_step=params.geo_stop,
                              w_geo=params.w_geo, queries=params.geo_queries,
-                             margin=params.geo_margin, margin_mode=params.geo_hinge, contrast=params.geo_contrast, points=params.geo_points,
+                             margin=params.geo_margin, margin_mode=params.geo_hinge, contrast=params.geo_contrast, points=params.geo_points, targets=params.geo_targets,
                              w_surf=params.w_surf, w_global=params.w_global, reverse_weight=params.geo_reverse,
                              project_targets=params.geo_project),
     )

@@ -90,7 +90,12 @@ class HiNeusConfig:
     contrast: float = 1.0
     """δ of the contrast w' = max(w + δ(w − mean w), 0) (suppl.)."""
     points: int = 1024
-    """|x_q| = |x_t| per step."""
+    """Pulled points x_q per step."""
+    targets: int = 0
+    """Targets x_t drawn per step (0: as many as `points`). With 1024 over the ~5k cells a surface
+    crosses, neighbouring targets lie about two cells apart, so a one-cell margin still pulls most
+    points of a seen surface toward a target beside them; more targets close that gap at no more
+    pulled points."""
     queries: Literal["samples", "weights"] = "samples"
     """Which ray samples are pulled to x_q: any sample, uniformly (Alg. 1: the queries are the ray
     samples; a surface no view sees, e.g. the underside of a reconstructed floor, has samples near
@@ -128,7 +133,9 @@ class HiNeusConfig:
     lie on the seen surface rather than anywhere in their cell, so a smaller margin does not pull
     the surface toward the jitter."""
     detach_pull_gradient: bool = False
-    """Detach ∇f in the pulling step x_q = x − f ∇f/|∇f| (eq. 4); False lets both terms learn."""
+    """Detach ∇f in the pulling step x_q = x − f ∇f/|∇f| (eq. 4); False lets both terms learn.
+    Detached, the example (seed 0) meshed as fog: held-out PSNR 24.34 dB against 25.34 attached,
+    raw Noise 66.6 % against 19.8 % (ablation of 2026-12-16)."""
 
 
 @dataclass(frozen=True)

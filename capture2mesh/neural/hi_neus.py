@@ -31,7 +31,7 @@ def cell_index(points: torch.Tensor, resolution: int) -> tuple[torch.Tensor, tor
 
 class GridBuffer:
     """Accumulates Σ w, Σ f, sample hits and ray hits per cell of [−1, 1]³ (the compiled kernel on
-    the CPU, else index_add_).
+    the CPU, which always counts ray hits; else index_add_, which counts them only for "rays").
 
     `average` (HiNeusConfig.buffer_average) picks the n_i of eq. 6 that divides Σ w: "rays", the
     rays with samples in the cell (Alg. 1: "ray-grid intersection ... to get n hits"), so w_t is the
@@ -62,6 +62,8 @@ class GridBuffer:
         self.weight_sum.index_add_(0, index, weights.float() * counted)
         self.sdf_sum.index_add_(0, index, sdf.float() * counted)
         self.hits.index_add_(0, index, counted)
+        if self.average != "rays":  # ray hits only divide under "rays": skip their ~6 ops (CUDA's path)
+            return
         # a ray's samples in one cell are consecutive (a line meets a convex cell once): count the first
         along = torch.where(inside, index, torch.full_like(index, -1)).reshape(-1, samples_per_ray)
         first = torch.ones_like(along, dtype=torch.bool)

@@ -87,10 +87,10 @@ def test_the_compiled_buffer_record_sums_as_the_pytorch_path(monkeypatch):
     generator = torch.Generator().manual_seed(0)
     points = torch.rand(512, 40, 3, generator=generator) * 2.4 - 1.2  # a fifth of them outside the cube
     weights, sdf = torch.rand(512, 40, generator=generator), torch.randn(512, 40, generator=generator)
-    compiled = hi_neus.GridBuffer(16, torch.device("cpu"))
+    compiled = hi_neus.GridBuffer(16, torch.device("cpu"), "rays")
     compiled.record(points, weights, sdf)
     monkeypatch.setattr(native_grid, "load", lambda: None)
-    reference = hi_neus.GridBuffer(16, torch.device("cpu"))
+    reference = hi_neus.GridBuffer(16, torch.device("cpu"), "rays")
     reference.record(points, weights, sdf)
     assert 0 < compiled.hits.sum() < points.shape[0] * points.shape[1]
     assert 0 < compiled.ray_hits.sum() < compiled.hits.sum()
@@ -255,3 +255,18 @@ def test_colours_are_skipped_only_where_a_sample_adds_almost_nothing():
     assert (full.color - skipped.color).abs().max().item() <= samples * render.color_min_weight
     skipped.color.sum().backward()
     assert all(p.grad is not None for p in fields.color.parameters())
+
+
+def test_a_detached_pull_moves_points_along_their_normal_only():
+    points = torch.tensor([[0.0, 0.0, 0.1], [0.0, 0.0, 0.2]])  # above a floor z = 0, normal +z
+    for detach in (False, True):
+        sdf = points[:, 2].clone().requires_grad_()
+        gradients = torch.tensor([[0.0, 0.0, 1.0]] * 2, requires_grad=True)
+        pulled = hi_neus.pull(points, sdf, gradients, detach_gradient=detach)
+        assert torch.allclose(pulled, points * torch.tensor([1.0, 1.0, 0.0]))  # onto the floor
+        beside = torch.tensor([[0.1, 0.0, 0.0], [0.0, 0.0, 0.05]])  # one target beside the point, one above it
+        ((pulled - beside) ** 2).sum().backward()
+        assert sdf.grad[0] == 0 and sdf.grad[1] != 0  # f changes only to close a gap along the normal
+        assert (gradients.grad is None) == detach  # attached, a target beside the point tilts the normal
+        if not detach:
+            assert gradients.grad[0, 0] != 0

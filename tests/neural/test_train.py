@@ -124,6 +124,21 @@ def test_l_geo_is_off_from_its_stop_step(unit_capture, tmp_path):
     assert all("geo_cd" not in row for row in history if row["step"] > 6)
 
 
+def test_targets_are_drawn_in_their_own_number_or_as_many_as_the_pulled_points(unit_capture, tmp_path, monkeypatch):
+    from capture2mesh.neural import hi_neus
+
+    drawn: list[int] = []
+    original = hi_neus.TargetSampler.draw
+    monkeypatch.setattr(hi_neus.TargetSampler, "draw",
+                        lambda sampler, count, generator: drawn.append(count) or original(sampler, count, generator))
+    (tmp_path / "own").mkdir(), (tmp_path / "same").mkdir()
+    train(unit_capture, tmp_path / "own", replace(TINY, hi_neus=replace(TINY.hi_neus, targets=256)), torch.device("cpu"))
+    own, drawn[:] = list(drawn), []
+    train(unit_capture, tmp_path / "same", TINY, torch.device("cpu"))
+    assert own and set(own) == {256}
+    assert drawn and set(drawn) == {TINY.hi_neus.points}
+
+
 def test_the_inv_s_floor_holds_the_variance_to_its_rising_schedule(unit_capture, tmp_path):
     from capture2mesh.neural.train import inv_s_floor
 
