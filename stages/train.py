@@ -66,6 +66,11 @@ class TrainParams:
                                 "2440e51, 44dbdfc, c2407f7).")
     geo_queries: Literal["samples", "weights"] = setting(
         "samples", "Ray samples pulled to the surface for L_geo: any (removes surfaces no view sees) or by rendering weight.")
+    geo_band: float = setting(0.0, "Pull only ray samples within this many buffer cells of the surface (|f|; 0: any "
+                                   "sample). Far samples mostly test whether f is a distance, and correcting it there "
+                                   "erodes thin seen surfaces nearby. 3 on the example (ablation of 2026-12-16): held-out "
+                                   "PSNR 25.44 / 25.17 dB on seeds 0 / 1 (default 25.34 / 25.12, plain 25.55 / 25.19), raw "
+                                   "Noise% 27.4 on seed 0 (default 19.8, plain 38.0): the same trade as geo_targets, not the default.")
     geo_margin: float = setting(1.0, "L_cd/L_global hinge in buffer cells: pulled points nearer the pseudo-surface than this are "
                                      "left to the photometric loss (0: eqs. 7–8 as written; at w_geo 1 that cost the example 1.5 dB of "
                                      "held-out PSNR and 70 % more masked Chamfer, with the numerical gradient).")
@@ -119,7 +124,7 @@ def train_config(params: TrainParams, native_bfloat16: bool = False) -> TrainCon
         hi_neus=HiNeusConfig(enabled=params.hi_neus, resolution=params.buffer_resolution,
                              refresh_every=params.refresh_every,
                              buffer_average=params.buffer_average, start_step=params.geo_start, stop_step=params.geo_stop,
-                             w_geo=params.w_geo, queries=params.geo_queries,
+                             w_geo=params.w_geo, queries=params.geo_queries, query_band=params.geo_band,
                              margin=params.geo_margin, margin_mode=params.geo_hinge, contrast=params.geo_contrast, points=params.geo_points, targets=params.geo_targets,
                              w_surf=params.w_surf, w_global=params.w_global, reverse_weight=params.geo_reverse,
                              project_targets=params.geo_project),

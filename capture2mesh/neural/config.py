@@ -101,6 +101,12 @@ class HiNeusConfig:
     samples; a surface no view sees, e.g. the underside of a reconstructed floor, has samples near
     it but no targets, so L_cd removes it), or samples drawn by rendering weight (only surfaces some
     ray sees now are refined)."""
+    query_band: float = 0.0
+    """Pull only ray samples with |f| under this many buffer cells (0: any sample). A sample far
+    from every surface lands short of it or past it where f is not yet a distance, and L_cd then
+    corrects f there; through the shared grid that shifts f on nearby thin surfaces too (on the
+    plain example model, 82 % of the uniform queries lay beyond 3 cells and made 99 % of L_geo's
+    first-order push on the seen ground slab; `benchmarks/diagnose.py geo-push`)."""
     start_step: int = 300
     """L_geo switches on after the cos-anneal warm-up has shaped a first surface."""
     stop_step: int = 0

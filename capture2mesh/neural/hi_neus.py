@@ -127,11 +127,18 @@ def onto_surface(field: SDFField, targets: torch.Tensor, max_shift: float) -> to
     return (targets - sdf.reshape(-1, 1).clamp(-max_shift, max_shift) * direction).detach()
 
 
-def pick_queries(weights: torch.Tensor, config: HiNeusConfig, generator: torch.Generator | None) -> torch.Tensor:
-    """Indices of the ray samples that are pulled to surface points x_q (HiNeusConfig.queries)."""
-    if config.queries == "weights":
-        return torch.multinomial(weights + 1e-6, config.points, replacement=True, generator=generator)
-    return torch.randint(len(weights), (config.points,), device=weights.device, generator=generator)
+def pick_queries(weights: torch.Tensor, sdf: torch.Tensor, config: HiNeusConfig,
+                 generator: torch.Generator | None) -> torch.Tensor:
+    """Indices of the ray samples that are pulled to surface points x_q (HiNeusConfig.queries),
+    among those within `query_band` cells of the zero level set when a band is set."""
+    if config.query_band <= 0:
+        if config.queries == "weights":
+            return torch.multinomial(weights + 1e-6, config.points, replacement=True, generator=generator)
+        return torch.randint(len(weights), (config.points,), device=weights.device, generator=generator)
+    near = (sdf.abs() < config.query_band * 2.0 / config.resolution).to(weights.dtype)
+    odds = near * (weights + 1e-6) if config.queries == "weights" else near
+    # + 1e-12: with no sample in the band the draw is uniform, not an error (and no host sync to check)
+    return torch.multinomial(odds + 1e-12, config.points, replacement=True, generator=generator)
 
 
 def pull(points: torch.Tensor, sdf: torch.Tensor, gradients: torch.Tensor, detach_gradient: bool) -> torch.Tensor:

@@ -131,7 +131,8 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
                 if targets is not None and config.hi_neus.project_targets:
                     targets = hi_neus.onto_surface(fields.sdf, targets, 2.0 / config.hi_neus.resolution)
                 if targets is not None:
-                    pick = hi_neus.pick_queries(out.weights.detach().reshape(-1), config.hi_neus, generator)
+                    pick = hi_neus.pick_queries(out.weights.detach().reshape(-1), out.sdf.detach().reshape(-1),
+                                                config.hi_neus, generator)
                     loss_geo, geo_terms = hi_neus.geometric_loss(
                         fields.sdf, out.points.reshape(-1, 3)[pick], out.sdf.reshape(-1)[pick],
                         out.gradients.reshape(-1, 3)[pick], targets, previous, sampler.support, config.hi_neus.resolution,

@@ -149,10 +149,15 @@ def test_queries_are_any_ray_samples_or_drawn_by_weight():
     weights = torch.zeros(1000)
     weights[7] = 1.0  # one visible surface sample
     generator = torch.Generator().manual_seed(0)
-    by_weight = hi_neus.pick_queries(weights, HiNeusConfig(queries="weights", points=500), generator)
-    anywhere = hi_neus.pick_queries(weights, HiNeusConfig(queries="samples", points=500), generator)
+    sdf = torch.linspace(-0.5, 0.5, 1000)
+    by_weight = hi_neus.pick_queries(weights, sdf, HiNeusConfig(queries="weights", points=500), generator)
+    anywhere = hi_neus.pick_queries(weights, sdf, HiNeusConfig(queries="samples", points=500), generator)
     assert (by_weight == 7).float().mean() > 0.95
     assert (anywhere == 7).sum() < 10 and len(anywhere.unique()) > 300  # unseen places get queries too
+    banded = hi_neus.pick_queries(weights, sdf, HiNeusConfig(queries="samples", points=500, query_band=2), generator)
+    assert (sdf[banded].abs() < 2 * 2 / 64).all() and len(banded.unique()) > 40  # within two cells of 1/32, all of them
+    nowhere = hi_neus.pick_queries(weights, sdf + 9, HiNeusConfig(points=50, query_band=2), generator)
+    assert len(nowhere) == 50  # no sample in the band: drawn anyway, uniformly
 
 
 def _pulled_onto_an_exact_sphere(count: int):
