@@ -18,11 +18,11 @@ import argparse
 import json
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 import trimesh
 
+from capture2mesh.evaluation.metrics import inside_visual_hull
 from capture2mesh.evaluation.synthetic import _cameras_and_masks, unit_to_truth
 from capture2mesh.neural import hi_neus
 from capture2mesh.neural.config import config_from_dict
@@ -42,34 +42,15 @@ def _ground_height(normalize: Path) -> float:
     return float(json.loads((normalize / "normalization.json").read_text())["ground_height_unit"])
 
 
-def outside_visual_hull(vertices: np.ndarray, capture: Path, dilation_px: int = 4) -> np.ndarray:
-    """Per vertex (in the truth's frame): outside the dilated masks of some view (as `grade` counts)."""
-    projections, masks = _cameras_and_masks(capture)
-    homogeneous = np.column_stack([vertices, np.ones(len(vertices))])
-    inside = np.ones(len(vertices), bool)
-    kernel = np.ones((2 * dilation_px + 1,) * 2, np.uint8)
-    for projection, mask in zip(projections, masks):
-        grown = cv2.dilate(mask.astype(np.uint8), kernel) > 0
-        uvw = homogeneous @ np.asarray(projection)[:3].T
-        front = uvw[:, 2] > 1e-9
-        uv = np.full((len(vertices), 2), -1, np.int64)
-        uv[front] = np.floor(uvw[front, :2] / uvw[front, 2:3]).astype(np.int64)
-        height, width = grown.shape
-        seen = front & (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
-        hit = np.ones(len(vertices), bool)
-        hit[seen] = grown[uv[seen, 1], uv[seen, 0]]
-        inside &= hit
-    return ~inside
-
-
 def noise_kinds(work: Path, capture: Path) -> None:
     normalize = _normalize_folder(work)
     ground, to_truth = _ground_height(normalize), unit_to_truth(capture, normalize / "transforms.json")
+    projections, masks = _cameras_and_masks(capture)
     for extract in sorted((work / "extract").glob("*/raw.ply")):
         raw = trimesh.load(extract, process=False)
         train_key = json.loads((extract.parent / "manifest.json").read_text())["inputs"]["train"][:12]
-        truth_frame = trimesh.transform_points(raw.vertices, to_truth)
-        noise = outside_visual_hull(truth_frame, capture)[raw.faces].any(axis=1)
+        inside = inside_visual_hull(trimesh.transform_points(raw.vertices, to_truth), projections, masks, dilation_px=4)
+        noise = ~inside[raw.faces].all(axis=1)  # as `grade` counts it
         height, up = raw.triangles_center[:, 2] - ground, raw.face_normals[:, 2]
         top = noise & (np.abs(height) < 0.05) & (up > 0.5)
         underside = noise & (height < 0.05) & (height > -0.25) & (up < -0.5)

@@ -87,24 +87,31 @@ def projections_of(transforms: dict) -> list[np.ndarray]:
     return projections
 
 
-def cull_by_visual_hull(mesh: trimesh.Trimesh, projections: list[np.ndarray], masks: list[np.ndarray],
-                        dilation_px: int = 12) -> CullResult:
-    """Remove what lies outside the masks' visual hull; `projections` are 3×4 (or 4×4) matrices
-    mapping the mesh's coordinates to pixels."""
-    vertices = np.column_stack([mesh.vertices, np.ones(len(mesh.vertices))])
-    inside = np.ones(len(vertices), bool)
+def inside_visual_hull(points: np.ndarray, projections: list[np.ndarray], masks: list[np.ndarray],
+                       dilation_px: int = 12) -> np.ndarray:
+    """Per point: inside every view's dilated mask (a view it projects outside of does not count);
+    `projections` are 3×4 (or 4×4) matrices mapping the points' coordinates to pixels."""
+    homogeneous = np.column_stack([points, np.ones(len(points))])
+    inside = np.ones(len(points), bool)
     kernel = np.ones((2 * dilation_px + 1, 2 * dilation_px + 1), np.uint8)
     for P, mask in zip(projections, masks):
         grown = cv2.dilate(mask.astype(np.uint8), kernel) > 0 if dilation_px else mask.astype(bool)
-        uvw = vertices @ np.asarray(P)[:3].T
+        uvw = homogeneous @ np.asarray(P)[:3].T
         in_front = uvw[:, 2] > 1e-9
-        uv = np.full((len(vertices), 2), -1, np.int64)
+        uv = np.full((len(points), 2), -1, np.int64)
         uv[in_front] = np.floor(uvw[in_front, :2] / uvw[in_front, 2:3]).astype(np.int64)
         h, w = grown.shape
         visible = in_front & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-        hit = np.ones(len(vertices), bool)  # outside the image: counts as inside for this view
+        hit = np.ones(len(points), bool)  # outside the image: counts as inside for this view
         hit[visible] = grown[uv[visible, 1], uv[visible, 0]]
         inside &= hit
+    return inside
+
+
+def cull_by_visual_hull(mesh: trimesh.Trimesh, projections: list[np.ndarray], masks: list[np.ndarray],
+                        dilation_px: int = 12) -> CullResult:
+    """Remove what lies outside the masks' visual hull (faces with a vertex outside it)."""
+    inside = inside_visual_hull(np.asarray(mesh.vertices), projections, masks, dilation_px)
     keep_faces = inside[mesh.faces].all(axis=1)
     kept = mesh.submesh([np.flatnonzero(keep_faces)], append=True) if keep_faces.any() else trimesh.Trimesh()
     areas = mesh.area_faces
