@@ -131,7 +131,8 @@ def test_targets_are_drawn_in_their_own_number_or_as_many_as_the_pulled_points(u
     original = hi_neus.TargetSampler.draw
     monkeypatch.setattr(hi_neus.TargetSampler, "draw",
                         lambda sampler, count, generator: drawn.append(count) or original(sampler, count, generator))
-    (tmp_path / "own").mkdir(), (tmp_path / "same").mkdir()
+    for folder in ("own", "same"):
+        (tmp_path / folder).mkdir()
     train(unit_capture, tmp_path / "own", replace(TINY, hi_neus=replace(TINY.hi_neus, targets=256)), torch.device("cpu"))
     own, drawn[:] = list(drawn), []
     train(unit_capture, tmp_path / "same", TINY, torch.device("cpu"))
