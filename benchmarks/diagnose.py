@@ -78,9 +78,11 @@ def _slab_probes(fields, ground: float) -> dict[str, torch.Tensor]:
 
 
 def geo_push(work: Path, train_key: str, batches: int) -> None:
-    torch.manual_seed(0)
     normalize, device = _normalize_folder(work), torch.device("cpu")
-    folder = next((work / "train").glob(f"{train_key}*/model.pt")).parent
+    models = sorted((work / "train").glob(f"{train_key}*/model.pt"))
+    if not models:
+        raise SystemExit(f"No finished train stage in {work / 'train'} starts with {train_key!r}.")
+    folder = models[0].parent
     config = config_from_dict(json.loads((folder / "train_config.json").read_text()))
     geo = config.hi_neus
     fields = load_fields(folder / "model.pt", folder / "train_config.json", device)
@@ -115,14 +117,15 @@ def geo_push(work: Path, train_key: str, batches: int) -> None:
                 for total, part in zip(gradients[band], parts):
                     if part is not None:
                         total += part
-    step = 1e-3 / torch.sqrt(sum(sum((g[i] ** 2).sum() for g in gradients.values()) for i in range(len(params))))
+    size = 1e-3  # a small step along the summed gradient's direction; changes are reported per unit of it
+    step = size / torch.sqrt(sum(sum((g[i] ** 2).sum() for g in gradients.values()) for i in range(len(params))))
     print(f"{len(probes['top'])} slab lines; queries per band: {counts}")
     with torch.no_grad():
         before = {name: fields.sdf.sdf(points).reshape(-1) for name, points in probes.items()}
         for band in bands:
             for p, g in zip(params, gradients[band]):
                 p -= step * g
-            change = {name: float((fields.sdf.sdf(points).reshape(-1) - before[name]).mean() / 1e-3)
+            change = {name: float((fields.sdf.sdf(points).reshape(-1) - before[name]).mean() / size)
                       for name, points in probes.items()}
             for p, g in zip(params, gradients[band]):
                 p += step * g
