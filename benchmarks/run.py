@@ -4,7 +4,9 @@ Writes benchmarks/results/<date>-<host>.json and .md with the machine, the comma
 the date. Measures what exists today:
 - rendering the bundled example capture (target: under a minute, 60 frames at 320×240);
 - the pipeline up to `normalize` on it: time, frames posed, pose error against the ground truth;
-- the same on the shared watch photos (real iPhone photos; target: ≥ 90 % posed, < 1 px, < 3 min);
+- the same on the shared watch photos (real iPhone photos; target: ≥ 90 % posed, < 1 px, < 3 min),
+  then on to the export (no ground truth: PSNR, the ground found, the share of the sparse points
+  the export explains);
 - Debian's COLMAP 3.8 CLI on the same frames, side by side with our poses stage;
 - quality.py: plain backbone vs Hi-NeuS on the example, duck, bunny and DTU 24/37 (the paper's
   Table 1 columns), with training speed, held-out PSNR, peak memory, exported-mesh Noise%;
@@ -77,6 +79,16 @@ def _poses_row(label: str, seconds: float, outcomes: dict, colmap: dict | None) 
     return row
 
 
+def _real_capture_row(label: str, seconds: float, outcomes: dict) -> dict:
+    """A real capture with no ground truth: what the user gets, and how much of the object's sparse
+    point cloud the export explains (a part cut away by the cleanup lowers it)."""
+    train, cleanup = outcomes["train"].manifest["figures"], outcomes["cleanup"].manifest["figures"]
+    return {"benchmark": label, "seconds": round(seconds, 1), "psnr_holdout_db": round(train["psnr_holdout"], 2),
+            "ground": cleanup["ground"], "export_faces": cleanup["faces"],
+            "sparse_points_near_mesh_percent": cleanup.get("sparse_points_near_mesh_percent"),
+            "sparse_points_checked": cleanup.get("sparse_points_checked")}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="A smaller example, no real photos, no COLMAP CLI.")
@@ -118,6 +130,8 @@ def main() -> None:
                                            exhaustive=True) if colmap_cli.available() else None
             rows.append(_poses_row("watch photos → normalize", seconds, outcomes, colmap)
                         | {"target": "≥ 90 % posed, < 1 px, < 180 s"})
+            seconds, outcomes = _pipeline(watch, tmp / "work-watch", until=None)
+            rows.append(_real_capture_row("watch photos, normalize → export", seconds, outcomes))
         quality_rows = quality.run_suite(tmp, args.quick)
         rows += throughput.throughput_rows(example_capture, steps=60 if args.quick else 200, repeats=1 if args.quick else 5)
     _write_results(commit, "-quick" if args.quick else "", rows, quality_rows)

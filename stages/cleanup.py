@@ -26,14 +26,18 @@ class CleanupParams:
                                               "as the cameras see the floor farther out; false keeps the bottom as trained.")
 
 
+SUPPORT_DISTANCE = 0.02
+"""A sparse point within this distance (unit radii) of the kept mesh counts as explained by it."""
+
+
 class CleanupStage(Stage):
     name = "cleanup"
-    version = "11"
+    version = "12"
     summary = "Remove ground, floaters and background shell; repair; decimate to the detail budget."
     Params = CleanupParams
     inputs = ("extract", "normalize", "frames")
     outputs = ("mesh.ply",)
-    key_figures = ("faces", "components_kept", "faces_removed", "noise_percent")
+    key_figures = ("faces", "components_kept", "faces_removed", "noise_percent", "sparse_points_near_mesh_percent")
 
     def run(self, ctx: StageContext, params: CleanupParams) -> dict[str, Any]:
         import trimesh
@@ -54,7 +58,8 @@ class CleanupStage(Stage):
             ctx.warn(f"decimation stopped at {len(mesh.faces)} faces, above the {params.detail} budget of {budget}")
         mesh.export(ctx.output("mesh.ply"))
         noise = self._noise(ctx, raw, mesh)
-        return {**noise, **ground, "faces": int(len(mesh.faces)), "budget": budget, "raw_faces": int(len(raw.faces)),
+        support = self._sparse_support(ctx, mesh, params)
+        return {**noise, **ground, **support, "faces": int(len(mesh.faces)), "budget": budget, "raw_faces": int(len(raw.faces)),
                 "components": stats.components, "components_kept": stats.kept_components,
                 "ground_faces_removed": stats.ground_faces_removed, "faces_removed": stats.faces_removed,
                 "cut_at_shell": stats.cut_at_shell, "bottom_loops_closed": stats.contact_loops,
@@ -78,7 +83,7 @@ class CleanupStage(Stage):
             return (*isolate_object(raw, normalization["ground_height_unit"], **options), {"ground": "sparse points"})
         plane = find_ground_plane(raw, cameras)
         if plane is None:
-            ctx.warn("no ground found (no sparse points, no large plane below the object): only floaters "
+            ctx.warn("no ground found (no support plane in the sparse points, no large plane below the object in the mesh): only floaters "
                      "and the background shell are removed")
             return (*isolate_object(raw, None, **options), {"ground": "none"})
         tilt = float(np.degrees(np.arccos(np.clip(plane.normal[2], -1, 1))))
@@ -87,6 +92,24 @@ class CleanupStage(Stage):
         return (*isolate_on_plane(raw, plane, **options),
                 {"ground": "mesh plane", "ground_area_percent": round(100 * plane.area_fraction, 1),
                  "ground_tilt_deg": round(tilt, 1)})
+
+    @staticmethod
+    def _sparse_support(ctx: StageContext, mesh, params: CleanupParams) -> dict[str, Any]:
+        """How much of the object's sparse point cloud (inside the unit sphere, above the ground
+        band) the kept mesh explains: a mask-free check that no part of the object was cut away."""
+        import numpy as np
+
+        from capture2mesh.evaluation.metrics import sparse_support_percent
+
+        points = np.load(ctx.input("normalize", "points_unit.npz"))["xyz"]
+        points = points[np.linalg.norm(points, axis=1) < 1.0]
+        ground = json.loads(ctx.input("normalize", "normalization.json").read_text()).get("ground_height_unit")
+        if ground is not None:
+            points = points[points[:, 2] > ground + params.ground_band]
+        if len(points) == 0:
+            return {}
+        return {"sparse_points_near_mesh_percent": round(sparse_support_percent(mesh, points, SUPPORT_DISTANCE), 1),
+                "sparse_points_checked": int(len(points))}
 
     @staticmethod
     def _noise(ctx: StageContext, raw, mesh) -> dict[str, Any]:

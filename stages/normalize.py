@@ -27,7 +27,7 @@ class NormalizeParams:
 
 class NormalizeStage(Stage):
     name = "normalize"
-    version = "4"
+    version = "5"
     summary = "Centre, orient (z up) and scale the capture so the object fills the unit sphere."
     Params = NormalizeParams
     inputs = ("poses",)

@@ -5,7 +5,7 @@
    cameras' own mean up direction (phones are held upright); that mean itself when the orbit is
    degenerate or its plane is more than 40° off it (an object on a wall, filmed from the front).
 3. Ground: a RANSAC plane through the sparse points, within 20° of that up, below the centre,
-   refined by least squares on its inliers. Where it is wide enough its normal becomes up: gravity
+   refined by least squares on its inliers, with few points under it (else it is part of the object). Where it is wide enough its normal becomes up: gravity
    for an object on a support. An orbit need not be level (the example's, its elevation
    swinging between 20° and 35°, has its plane 3.4–4.1° off the vertical), and a tilted up tilts
    the export and the ground cut.
@@ -91,11 +91,14 @@ class GroundPlane:
 
 
 def ground_plane(points: np.ndarray, tolerance: float, rng: np.random.Generator,
-                 max_tilt_deg: float = 20.0, refinements: int = 2) -> GroundPlane | None:
+                 max_tilt_deg: float = 20.0, refinements: int = 2, max_below_share: float = 0.25) -> GroundPlane | None:
     """The dominant near-horizontal plane through the points below the centre (z < 0): RANSAC on
     point triples, then a least-squares plane through the inliers, re-selected and refitted
     `refinements` times (a triple's plane is tilted by its points' noise; the fit over hundreds
-    of inliers is not)."""
+    of inliers is not). A support has nothing under it: a plane with more points over three
+    tolerances below it than `max_below_share` of its inliers is a ledge of the object (a wall
+    clock's case: 72 points below, 73 on it; the grounds of the rendered captures: at most 1 below,
+    800–1000 on them) and gives None."""
     points = points[points[:, 2] < 0]
     if len(points) < 30:
         return None
@@ -127,7 +130,10 @@ def ground_plane(points: np.ndarray, tolerance: float, rng: np.random.Generator,
         if refit.sum() < 30:
             break
         inliers = refit
-    return GroundPlane(normal, float(np.median(points[inliers] @ normal)), spread)
+    height = float(np.median(points[inliers] @ normal))
+    if (points @ normal < height - 3 * tolerance).sum() > max_below_share * inliers.sum():
+        return None
+    return GroundPlane(normal, height, spread)
 
 
 def normalize_scene(camera_centres: np.ndarray, viewing_directions: np.ndarray, camera_ups: np.ndarray,

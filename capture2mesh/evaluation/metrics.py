@@ -6,6 +6,8 @@
 - Visual-hull culling: project every vertex into every view and sample the (dilated) mask; a vertex
   outside an image counts as inside for that view; keep vertices inside in all views and faces whose
   three vertices are kept. Noise% = 100 × culled faces / all faces (also area-weighted).
+- Sparse support (mask-free, for real captures): the share of the object's sparse SfM points lying
+  near the mesh; a cleanup that cuts away part of the object drops it.
 """
 
 from __future__ import annotations
@@ -145,3 +147,12 @@ def seen_points(points: np.ndarray, occluder: trimesh.Trimesh, projections: list
         blocked = intersector.intersects_any(points[candidates] + offset * directions, directions)
         seen[candidates[~blocked]] = True
     return seen
+
+
+def sparse_support_percent(mesh: trimesh.Trimesh, points: np.ndarray, distance: float,
+                           samples: int = 200_000, seed: int = 0) -> float:
+    """100 × the share of `points` within `distance` of the mesh's surface (sampled densely)."""
+    if len(points) == 0 or len(mesh.faces) == 0:
+        return 0.0
+    surface = trimesh.sample.sample_surface(mesh, samples, seed=seed)[0]
+    return 100.0 * float((cKDTree(surface).query(points)[0] < distance).mean())

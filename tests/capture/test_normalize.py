@@ -91,3 +91,17 @@ def test_a_small_ground_patch_leaves_up_to_the_orbit():
                                                                             ground_points=400))
     assert result.up_from == "orbit" and result.ground_height is not None
     assert np.allclose(result.up, tilted, atol=1e-6)
+
+
+def test_a_ledge_of_the_object_is_not_a_ground():
+    """A wall clock filmed from the front: the top of its lower case is a dense horizontal band of
+    points below the centre, but the case goes on below it; no ground may be cut there."""
+    rng = np.random.default_rng(4)
+    centres, forward, camera_up = _orbit(target=(0, 0, 0.5), elevation_deg=10.0)
+    angles = rng.uniform(0, 2 * np.pi, 1500)
+    case = np.column_stack([0.3 * np.cos(angles), 0.3 * np.sin(angles), rng.uniform(-0.2, 1.0, 1500)])
+    ledge = np.column_stack([rng.uniform(-0.35, 0.35, (400, 2)), rng.normal(0.3, 0.002, 400)])
+    result = normalize_scene(centres, forward, camera_up, np.vstack([case, ledge]))
+    assert result.ground_height is None and result.up_from == "orbit"
+    unit = case @ result.world_to_unit()[:3, :3].T + result.world_to_unit()[:3, 3]
+    assert np.percentile(unit[:, 2], 2) < -0.6  # the case below the ledge stays inside the sphere
