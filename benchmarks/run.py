@@ -168,6 +168,7 @@ QUALITY_COLUMNS = (("unmasked CD % diag", "unmasked_cd_pct_diag"), ("masked CD %
                    ("export Noise%", "export_noise_pct"), ("export faces", "export_faces"),
                    ("export completeness @1 %", "export_completeness_1pct"),
                    ("… of the seen GT", "export_completeness_seen_1pct"),
+                   ("export: sparse points near it %", "export_sparse_support_pct"),
                    ("train s", "train_s"), ("samples/s", "samples_per_s"), ("peak MB", "train_peak_mb"))
 
 
