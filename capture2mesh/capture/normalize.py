@@ -91,14 +91,15 @@ class GroundPlane:
 
 
 def ground_plane(points: np.ndarray, tolerance: float, rng: np.random.Generator,
-                 max_tilt_deg: float = 20.0, refinements: int = 2, max_below_share: float = 0.25) -> GroundPlane | None:
+                 max_tilt_deg: float = 20.0, refinements: int = 2, max_below_share: float = 0.1) -> GroundPlane | None:
     """The dominant near-horizontal plane through the points below the centre (z < 0): RANSAC on
     point triples, then a least-squares plane through the inliers, re-selected and refitted
     `refinements` times (a triple's plane is tilted by its points' noise; the fit over hundreds
     of inliers is not). A support has nothing under it: a plane with more points over three
-    tolerances below it than `max_below_share` of its inliers is a ledge of the object (a wall
-    clock's case: 72 points below, 73 on it; the grounds of the rendered captures: at most 1 below,
-    800–1000 on them) and gives None."""
+    tolerances below it than `max_below_share` of its inliers is a part of the object (the top
+    of a book lying on the table, a wall clock's ledge: 72 points below, 73 on it; the grounds of
+    the rendered captures: at most 1 below, 800–1000 on them), never the ground; with no other
+    plane, None."""
     points = points[points[:, 2] < 0]
     if len(points) < 30:
         return None
@@ -111,8 +112,9 @@ def ground_plane(points: np.ndarray, tolerance: float, rng: np.random.Generator,
         if norm < 1e-12 or abs(normal[2]) / norm < cos_tilt:
             continue
         normal = normal / norm if normal[2] > 0 else -normal / norm
-        inliers = np.abs((points - a) @ normal) < tolerance
-        if inliers.sum() > best_inliers:
+        offsets = (points - a) @ normal
+        inliers = np.abs(offsets) < tolerance
+        if inliers.sum() > best_inliers and (offsets < -3 * tolerance).sum() <= max_below_share * inliers.sum():
             best_inliers, best = int(inliers.sum()), inliers
     if best is None or best_inliers < max(30, 0.1 * len(points)):
         return None

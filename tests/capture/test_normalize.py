@@ -105,3 +105,16 @@ def test_a_ledge_of_the_object_is_not_a_ground():
     assert result.ground_height is None and result.up_from == "orbit"
     unit = case @ result.world_to_unit()[:3, :3].T + result.world_to_unit()[:3, 3]
     assert np.percentile(unit[:, 2], 2) < -0.6  # the case below the ledge stays inside the sphere
+
+
+def test_the_top_of_a_flat_box_is_not_the_ground_the_table_is():
+    """A book on a table: its top holds more points than the table round it, but the table
+    goes on below it, so the table is the ground."""
+    rng = np.random.default_rng(5)
+    centres, forward, camera_up = _orbit(target=(0, 0, 0.3))
+    top = np.column_stack([rng.uniform(-0.5, 0.5, (2000, 2)), np.full(2000, 0.2)])
+    table = np.column_stack([rng.uniform(-3, 3, (3000, 2)), rng.normal(0, 0.003, 3000)])
+    table = table[np.abs(table[:, :2]).max(axis=1) > 0.5]  # under the book: unseen
+    result = normalize_scene(centres, forward, camera_up, np.vstack([top, table]))
+    assert result.ground_height is not None
+    assert abs(result.ground_height - (0 - result.centre[2]) / result.radius) < 0.01
