@@ -104,7 +104,8 @@ def synthetic_rows(scene: str, capture: Path, work: Path, train: dict[str, str],
             row.update(export_noise_pct=cleaned["noise_percent"], export_completeness_1pct=cleaned["completeness_1pct"],
                        export_completeness_seen_1pct=cleaned["completeness_seen_1pct"],
                        export_masked_cd_pct_diag=cleaned["masked_chamfer_pct_diagonal"], export_faces=cleaned["faces"],
-                       export_sparse_support_pct=outcomes["cleanup"].manifest["figures"].get("sparse_points_near_mesh_percent"))
+                       export_sparse_support_pct=outcomes["cleanup"].manifest["figures"].get(
+                           "sparse_points_near_mesh_percent"))
         rows.append(row)
     if scene == "example":
         rows.append(extraction_row(outcomes))

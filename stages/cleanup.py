@@ -59,7 +59,8 @@ class CleanupStage(Stage):
         mesh.export(ctx.output("mesh.ply"))
         noise = self._noise(ctx, raw, mesh)
         support = self._sparse_support(ctx, mesh, params)
-        return {**noise, **ground, **support, "faces": int(len(mesh.faces)), "budget": budget, "raw_faces": int(len(raw.faces)),
+        return {**noise, **ground, **support, "faces": int(len(mesh.faces)), "budget": budget,
+                "raw_faces": int(len(raw.faces)),
                 "components": stats.components, "components_kept": stats.kept_components,
                 "ground_faces_removed": stats.ground_faces_removed, "faces_removed": stats.faces_removed,
                 "cut_at_shell": stats.cut_at_shell, "bottom_loops_closed": stats.contact_loops,
@@ -83,8 +84,8 @@ class CleanupStage(Stage):
             return (*isolate_object(raw, normalization["ground_height_unit"], **options), {"ground": "sparse points"})
         plane = find_ground_plane(raw, cameras)
         if plane is None:
-            ctx.warn("no ground found (no support plane in the sparse points, no large plane below the object in the mesh): only floaters "
-                     "and the background shell are removed")
+            ctx.warn("no ground found (no support plane in the sparse points, no large plane below the object "
+                     "in the mesh): only floaters and the background shell are removed")
             return (*isolate_object(raw, None, **options), {"ground": "none"})
         tilt = float(np.degrees(np.arccos(np.clip(plane.normal[2], -1, 1))))
         ctx.log.info("ground plane from the mesh: normal %s, height %.3f, %.1f %% of the area",

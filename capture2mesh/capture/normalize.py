@@ -5,10 +5,10 @@
    cameras' own mean up direction (phones are held upright); that mean itself when the orbit is
    degenerate or its plane is more than 40° off it (an object on a wall, filmed from the front).
 3. Ground: a RANSAC plane through the sparse points, within 20° of that up, below the centre,
-   refined by least squares on its inliers, with few points under it (else it is part of the object). Where it is wide enough its normal becomes up: gravity
-   for an object on a support. An orbit need not be level (the example's, its elevation
-   swinging between 20° and 35°, has its plane 3.4–4.1° off the vertical), and a tilted up tilts
-   the export and the ground cut.
+   refined by least squares on its inliers, with few points under it (else it is part of the
+   object). Where it is wide enough its normal becomes up: gravity for an object on a support.
+   An orbit need not be level (the example's, its elevation swinging between 20° and 35°, has
+   its plane 3.4–4.1° off the vertical), and a tilted up tilts the export and the ground cut.
 4. Object: sparse points above the ground inside the look-at region; centre and radius from their
    robust percentiles, so the unit sphere holds the object with a margin, not the whole room.
 """
