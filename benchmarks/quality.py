@@ -92,7 +92,12 @@ def synthetic_rows(scene: str, capture: Path, work: Path, train: dict[str, str],
     """Both methods on a rendered capture: raw-mesh figures and, with `export`, the exported mesh's."""
     rows = []
     for label, variant in VARIANTS.items():
-        seconds, outcomes = _run(capture / "video.mp4", work, {**train, **variant}, until=None if export else "extract")
+        try:  # one method failing leaves the other's row
+            seconds, outcomes = _run(capture / "video.mp4", work, {**train, **variant},
+                                     until=None if export else "extract")
+        except UserFacingError as error:
+            rows.append({"benchmark": f"{scene}: {label}", "seconds": None, "error": error.paragraph()})
+            continue
         transforms = outcomes["normalize"].folder / "transforms.json"
         raw = grade(trimesh.load(outcomes["extract"].folder / "raw.ply", process=False), capture, transforms)
         row = {"benchmark": f"{scene}: {label}", "seconds": round(seconds, 1), **_training(outcomes, work, capture / "masks"),
@@ -107,7 +112,7 @@ def synthetic_rows(scene: str, capture: Path, work: Path, train: dict[str, str],
                        export_sparse_support_pct=outcomes["cleanup"].manifest["figures"].get(
                            "sparse_points_near_mesh_percent"))
         rows.append(row)
-    if scene == "example":
+    if scene == "example" and "error" not in rows[-1]:
         rows.append(extraction_row(outcomes))
     return rows
 

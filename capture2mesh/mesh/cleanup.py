@@ -328,11 +328,16 @@ def repair_and_decimate(mesh: trimesh.Trimesh, target_faces: int, smooth_steps: 
     meshset.meshing_repair_non_manifold_edges()
     meshset.meshing_close_holes(maxholesize=30)
     if to_fill.any():  # the quality array travels with the vertices through the repairs above
+        # Closing the small holes can leave edges with three faces, which the cap's filter refuses.
+        meshset.meshing_repair_non_manifold_edges()
         meshset.compute_selection_by_condition_per_vertex(condselect="q > 0.5")
         meshset.compute_selection_transfer_vertex_to_face(inclusive=False)
         # The loops lie flat on the floor with the whole object above it: the cap cannot cut the
         # object, and the self-intersection guard would leave slivers of a loop open.
-        meshset.meshing_close_holes(maxholesize=len(mesh.vertices), selected=True, selfintersection=False)
+        try:
+            meshset.meshing_close_holes(maxholesize=len(mesh.vertices), selected=True, selfintersection=False)
+        except pymeshlab.PyMeshLabException:
+            pass  # the foot stays open: the caller sees its open edges
     meshset.set_selection_none()  # close_holes selects the faces it adds; decimation would then touch only those
     if smooth_steps:
         meshset.apply_coord_taubin_smoothing(stepsmoothnum=smooth_steps)

@@ -207,6 +207,27 @@ def test_the_foot_left_open_by_the_ground_cut_is_capped_on_the_floor():
     assert not open_foot.is_watertight
 
 
+def test_a_foot_pymeshlab_cannot_cap_is_left_open_not_a_failed_stage(monkeypatch):
+    """A trained bunny's foot loops once met pymeshlab's "not 2-manifold edges" refusal after
+    the small holes were closed; the cleanup must then go on with the foot open."""
+    import pymeshlab
+
+    body = trimesh.creation.icosphere(subdivisions=4, radius=0.4)
+    ground = _floor(-0.3, 1.6).subdivide().subdivide().subdivide()
+    ground.update_faces(np.linalg.norm(ground.triangles_center[:, :2], axis=1) > 0.4)
+    kept, stats = isolate_object(trimesh.util.concatenate([ground, body]), ground_height=-0.31)
+    close_holes = pymeshlab.MeshSet.meshing_close_holes
+
+    def refusing_the_cap(meshset, **options):
+        if options.get("selected"):
+            raise pymeshlab.PyMeshLabException("Mesh has some not 2-manifold edges")
+        return close_holes(meshset, **options)
+
+    monkeypatch.setattr(pymeshlab.MeshSet, "meshing_close_holes", refusing_the_cap)
+    result = repair_and_decimate(kept, 10_000, fill_vertices=stats.contact_vertices)
+    assert len(result.faces) > 0.9 * len(kept.faces) and _open_edges(result) > 0
+
+
 def test_a_wall_round_open_floor_is_not_capped_over_the_floor_the_cameras_saw():
     ring = trimesh.creation.annulus(r_min=0.25, r_max=0.3, height=0.4, sections=64)
     ring.apply_translation([0, 0, -0.3 + 0.2])  # a tube standing on the floor, floor seen inside it
