@@ -110,7 +110,7 @@ def synthetic_rows(scene: str, capture: Path, work: Path, train: dict[str, str],
                        export_completeness_seen_1pct=cleaned["completeness_seen_1pct"],
                        export_masked_cd_pct_diag=cleaned["masked_chamfer_pct_diagonal"], export_faces=cleaned["faces"],
                        export_sparse_support_pct=outcomes["cleanup"].manifest["figures"].get(
-                           "sparse_points_near_mesh_percent"))
+                           "sparse_support_kept_percent"))
         rows.append(row)
     if scene == "example" and "error" not in rows[-1]:
         rows.append(extraction_row(outcomes))

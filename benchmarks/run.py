@@ -6,7 +6,7 @@ the date. Measures what exists today:
 - the pipeline up to `normalize` on it: time, frames posed, pose error against the ground truth;
 - the same on the shared watch photos (real iPhone photos; target: ≥ 90 % posed, < 1 px, < 3 min),
   then on to the export (no ground truth: PSNR, the ground found, the share of the sparse points
-  the export explains);
+  near the raw mesh still near the export);
 - Debian's COLMAP 3.8 CLI on the same frames, side by side with our poses stage;
 - quality.py: plain backbone vs Hi-NeuS on the example, duck, bunny and DTU 24/37 (the paper's
   Table 1 columns), with training speed, held-out PSNR, peak memory, exported-mesh Noise%;
@@ -80,13 +80,13 @@ def _poses_row(label: str, seconds: float, outcomes: dict, colmap: dict | None) 
 
 
 def _real_capture_row(label: str, seconds: float, outcomes: dict) -> dict:
-    """A real capture with no ground truth: what the user gets, and how much of the object's sparse
-    point cloud the export explains (a part cut away by the cleanup lowers it)."""
+    """A real capture with no ground truth: what the user gets, and the share of the sparse points
+    near the raw mesh that are still near the export (a part cut away by the cleanup lowers it)."""
     train, cleanup = outcomes["train"].manifest["figures"], outcomes["cleanup"].manifest["figures"]
     return {"benchmark": label, "seconds": round(seconds, 1), "psnr_holdout_db": round(train["psnr_holdout"], 2),
             "ground": cleanup["ground"], "export_faces": cleanup["faces"],
-            "sparse_points_near_mesh_percent": cleanup.get("sparse_points_near_mesh_percent"),
-            "sparse_points_checked": cleanup.get("sparse_points_checked")}
+            "sparse_support_kept_percent": cleanup.get("sparse_support_kept_percent"),
+            "sparse_points_on_raw_mesh": cleanup.get("sparse_points_on_raw_mesh")}
 
 
 def main() -> None:
@@ -168,7 +168,7 @@ QUALITY_COLUMNS = (("unmasked CD % diag", "unmasked_cd_pct_diag"), ("masked CD %
                    ("export Noise%", "export_noise_pct"), ("export faces", "export_faces"),
                    ("export completeness @1 %", "export_completeness_1pct"),
                    ("… of the seen GT", "export_completeness_seen_1pct"),
-                   ("export: sparse points near it %", "export_sparse_support_pct"),
+                   ("export: sparse support kept %", "export_sparse_support_pct"),
                    ("train s", "train_s"), ("samples/s", "samples_per_s"), ("peak MB", "train_peak_mb"))
 
 

@@ -27,7 +27,7 @@ class CleanupParams:
 
 
 SUPPORT_DISTANCE = 0.02
-"""A sparse point within this distance (unit radii) of the kept mesh counts as explained by it."""
+"""A sparse point within this distance (unit radii) of a mesh counts as explained by it."""
 
 
 class CleanupStage(Stage):
@@ -37,7 +37,7 @@ class CleanupStage(Stage):
     Params = CleanupParams
     inputs = ("extract", "normalize", "frames")
     outputs = ("mesh.ply",)
-    key_figures = ("faces", "components_kept", "faces_removed", "noise_percent", "sparse_points_near_mesh_percent")
+    key_figures = ("faces", "components_kept", "faces_removed", "noise_percent", "sparse_support_kept_percent")
 
     def run(self, ctx: StageContext, params: CleanupParams) -> dict[str, Any]:
         import trimesh
@@ -58,7 +58,7 @@ class CleanupStage(Stage):
             ctx.warn(f"decimation stopped at {len(mesh.faces)} faces, above the {params.detail} budget of {budget}")
         mesh.export(ctx.output("mesh.ply"))
         noise = self._noise(ctx, raw, mesh)
-        support = self._sparse_support(ctx, mesh, params)
+        support = self._sparse_support(ctx, raw, mesh, params)
         return {**noise, **ground, **support, "faces": int(len(mesh.faces)), "budget": budget,
                 "raw_faces": int(len(raw.faces)),
                 "components": stats.components, "components_kept": stats.kept_components,
@@ -95,22 +95,25 @@ class CleanupStage(Stage):
                  "ground_tilt_deg": round(tilt, 1)})
 
     @staticmethod
-    def _sparse_support(ctx: StageContext, mesh, params: CleanupParams) -> dict[str, Any]:
-        """How much of the object's sparse point cloud (inside the unit sphere, above the ground
-        band) the kept mesh explains: a mask-free check that no part of the object was cut away."""
+    def _sparse_support(ctx: StageContext, raw, mesh, params: CleanupParams) -> dict[str, Any]:
+        """Of the sparse points the raw mesh explains (inside the unit sphere, off the ground band),
+        the share the kept mesh still explains: a mask-free check that no part of the object was
+        cut away. Points under the ground count, so a ground found too high shows here."""
         import numpy as np
 
-        from capture2mesh.evaluation.metrics import sparse_support_percent
+        from capture2mesh.evaluation.metrics import near_surface
 
         points = np.load(ctx.input("normalize", "points_unit.npz"))["xyz"]
         points = points[np.linalg.norm(points, axis=1) < 1.0]
         ground = json.loads(ctx.input("normalize", "normalization.json").read_text()).get("ground_height_unit")
         if ground is not None:
-            points = points[points[:, 2] > ground + params.ground_band]
-        if len(points) == 0:
+            points = points[np.abs(points[:, 2] - ground) > params.ground_band]
+        on_raw = points[near_surface(raw, points, SUPPORT_DISTANCE)]
+        if len(on_raw) == 0:
             return {}
-        return {"sparse_points_near_mesh_percent": round(sparse_support_percent(mesh, points, SUPPORT_DISTANCE), 1),
-                "sparse_points_checked": int(len(points))}
+        kept = near_surface(mesh, on_raw, SUPPORT_DISTANCE)
+        return {"sparse_support_kept_percent": round(100.0 * float(kept.mean()), 1),
+                "sparse_points_on_raw_mesh": int(len(on_raw))}
 
     @staticmethod
     def _noise(ctx: StageContext, raw, mesh) -> dict[str, Any]:

@@ -6,8 +6,8 @@
 - Visual-hull culling: project every vertex into every view and sample the (dilated) mask; a vertex
   outside an image counts as inside for that view; keep vertices inside in all views and faces whose
   three vertices are kept. Noise% = 100 × culled faces / all faces (also area-weighted).
-- Sparse support (mask-free, for real captures): the share of the object's sparse SfM points lying
-  near the mesh; a cleanup that cuts away part of the object drops it.
+- Sparse support (mask-free, for real captures): which sparse SfM points lie near a mesh; of those
+  near the raw mesh, a cleanup that cuts away part of the object leaves fewer near the result.
 """
 
 from __future__ import annotations
@@ -149,10 +149,10 @@ def seen_points(points: np.ndarray, occluder: trimesh.Trimesh, projections: list
     return seen
 
 
-def sparse_support_percent(mesh: trimesh.Trimesh, points: np.ndarray, distance: float,
-                           samples: int = 200_000, seed: int = 0) -> float:
-    """100 × the share of `points` within `distance` of the mesh's surface (sampled densely)."""
+def near_surface(mesh: trimesh.Trimesh, points: np.ndarray, distance: float,
+                 samples: int = 200_000, seed: int = 0) -> np.ndarray:
+    """Per point: within `distance` of the mesh's surface (sampled densely)."""
     if len(points) == 0 or len(mesh.faces) == 0:
-        return 0.0
+        return np.zeros(len(points), bool)
     surface = trimesh.sample.sample_surface(mesh, samples, seed=seed)[0]
-    return 100.0 * float((cKDTree(surface).query(points)[0] < distance).mean())
+    return cKDTree(surface).query(points)[0] < distance

@@ -7,7 +7,7 @@ import trimesh
 from typer.testing import CliRunner
 
 from capture2mesh.cli import app
-from capture2mesh.evaluation.metrics import chamfer, cull_by_visual_hull, sample_surface, sparse_support_percent
+from capture2mesh.evaluation.metrics import chamfer, cull_by_visual_hull, near_surface, sample_surface
 
 runner = CliRunner()
 
@@ -121,8 +121,8 @@ def test_sparse_support_drops_when_part_of_the_object_is_cut_away():
     rng = np.random.default_rng(0)
     box = trimesh.creation.box(extents=(1.0, 1.0, 2.0))
     points = trimesh.sample.sample_surface(box, 2000, seed=1)[0] + rng.normal(0, 0.002, (2000, 3))
-    assert sparse_support_percent(box, points, 0.02) > 99
+    assert near_surface(box, points, 0.02).mean() > 0.99
     top_half = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
     top_half.apply_translation([0, 0, 0.5])  # the box cut at z = 0, its cut closed
-    share = sparse_support_percent(top_half, points, 0.02)
+    share = 100 * near_surface(top_half, points, 0.02).mean()
     assert 48 < share < 54  # the upper half's points, half the area, and a thin band below the cut
