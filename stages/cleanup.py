@@ -32,7 +32,7 @@ SUPPORT_DISTANCE = 0.02
 
 class CleanupStage(Stage):
     name = "cleanup"
-    version = "13"
+    version = "14"
     summary = "Remove ground, floaters and background shell; repair; decimate to the detail budget."
     Params = CleanupParams
     inputs = ("extract", "normalize", "frames")
