@@ -121,6 +121,13 @@ def test_real_phone_photos_are_posed(tmp_path, kind):
     assert frames["size"][1] > frames["size"][0]  # upright portrait frames
     assert poses["registered"] >= 0.9 * poses["total"]
     assert poses["mean_reprojection_error_px"] < 1.0
+    # A wall clock: no ground may be found with the clock's lower case under it (it was cut away).
+    normalized = Path(stages["normalize"]["folder"])
+    ground = json.loads((normalized / "normalization.json").read_text())["ground_height_unit"]
+    points = np.load(normalized / "points_unit.npz")["xyz"]
+    points = points[np.linalg.norm(points, axis=1) < 1]
+    if ground is not None:
+        assert (points[:, 2] < ground - 0.03).mean() < 0.05
 
 
 def test_a_posed_capture_with_masks_reports_noise_without_using_the_masks(tiny_example, tmp_path):
