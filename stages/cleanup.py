@@ -16,6 +16,9 @@ class CleanupParams:
     detail: Literal["xr", "preview", "reduced", "medium", "full"] = setting(
         "preview", "Face budget: xr 10k, preview 25k, reduced 50k, medium 100k, full 250k.")
     centre_radius: float = setting(0.5, "A kept part must come this close to the centre of interest (unit radii).")
+    ground: Literal["auto", "none"] = setting(
+        "auto", "auto: cut the ground found from the sparse points, else the mesh's largest plane below the "
+                "object; none: cut no ground (an object on a wall, hung or held up).")
     ground_band: float = setting(0.02, "Faces within this height of the ground plane are the ground.")
     smooth_steps: int = setting(0, "Taubin smoothing iterations (0 = none).")
     close_bottom: bool = setting(True, "Close the object's foot, left open where the ground was cut away, with a "
@@ -27,12 +30,16 @@ class CleanupParams:
 
 
 SUPPORT_DISTANCE = 0.02
-"""A sparse point within this distance (unit radii) of a mesh counts as explained by it."""
+"""A sparse point within this distance (unit radii) of a mesh counts as explained by it; points as
+close to the ground plane are its own noise and left out, whatever band the cleanup cuts."""
+LOW_SUPPORT_PERCENT, MIN_SUPPORT_POINTS = 95.0, 50
+"""Below this share of the raw mesh's sparse points kept (of at least this many), the stage warns:
+the bench's exports keep 96.9–100 %; the watch photos' clock, cut at a false ground, kept 92.9 %."""
 
 
 class CleanupStage(Stage):
     name = "cleanup"
-    version = "14"
+    version = "16"
     summary = "Remove ground, floaters and background shell; repair; decimate to the detail budget."
     Params = CleanupParams
     inputs = ("extract", "normalize", "frames")
@@ -58,7 +65,12 @@ class CleanupStage(Stage):
             ctx.warn(f"decimation stopped at {len(mesh.faces)} faces, above the {params.detail} budget of {budget}")
         mesh.export(ctx.output("mesh.ply"))
         noise = self._noise(ctx, raw, mesh)
-        support = self._sparse_support(ctx, raw, mesh, params)
+        support = self._sparse_support(ctx, raw, mesh)
+        if support.get("sparse_points_on_raw_mesh", 0) >= MIN_SUPPORT_POINTS \
+                and support["sparse_support_kept_percent"] < LOW_SUPPORT_PERCENT:
+            ctx.warn(f"the kept mesh is near only {support['sparse_support_kept_percent']} % of the sparse points "
+                     "near the raw one: part of the object may have been cut away (a ground found inside it, or a "
+                     "part taken for a floater); try --set cleanup.ground=none or a larger cleanup.centre_radius")
         return {**noise, **ground, **support, "faces": int(len(mesh.faces)), "budget": budget,
                 "raw_faces": int(len(raw.faces)),
                 "components": stats.components, "components_kept": stats.kept_components,
@@ -70,7 +82,8 @@ class CleanupStage(Stage):
     @staticmethod
     def _isolate(ctx: StageContext, raw, params: CleanupParams):
         """The ground from the sparse points (normalize) or, for captures with given poses and no
-        sparse points, the largest plane of the mesh below the centre with the cameras above it."""
+        sparse points, the largest plane of the mesh below the centre with the cameras above it;
+        none with `ground=none`."""
         import numpy as np
 
         from capture2mesh.mesh.cleanup import find_ground_plane, isolate_object, isolate_on_plane
@@ -79,6 +92,8 @@ class CleanupStage(Stage):
         cameras = np.array([np.asarray(frame["transform_matrix"])[:3, 3] for frame in transforms["frames"]])
         options = {"centre_radius": params.centre_radius, "ground_band": params.ground_band,
                    "close_bottom": params.close_bottom, "camera_centres": cameras if params.floor_unseen_bottom else None}
+        if params.ground == "none":
+            return (*isolate_object(raw, None, **options), {"ground": "none (cleanup.ground=none)"})
         normalization = json.loads(ctx.input("normalize", "normalization.json").read_text())
         if normalization.get("ground_height_unit") is not None:
             return (*isolate_object(raw, normalization["ground_height_unit"], **options), {"ground": "sparse points"})
@@ -95,8 +110,8 @@ class CleanupStage(Stage):
                  "ground_tilt_deg": round(tilt, 1)})
 
     @staticmethod
-    def _sparse_support(ctx: StageContext, raw, mesh, params: CleanupParams) -> dict[str, Any]:
-        """Of the sparse points the raw mesh explains (inside the unit sphere, off the ground band),
+    def _sparse_support(ctx: StageContext, raw, mesh) -> dict[str, Any]:
+        """Of the sparse points the raw mesh explains (inside the unit sphere, off the ground plane),
         the share the kept mesh still explains: a mask-free check that no part of the object was
         cut away. Points under the ground count, so a ground found too high shows here."""
         import numpy as np
@@ -107,7 +122,7 @@ class CleanupStage(Stage):
         points = points[np.linalg.norm(points, axis=1) < 1.0]
         ground = json.loads(ctx.input("normalize", "normalization.json").read_text()).get("ground_height_unit")
         if ground is not None:
-            points = points[np.abs(points[:, 2] - ground) > params.ground_band]
+            points = points[np.abs(points[:, 2] - ground) > SUPPORT_DISTANCE]
         on_raw = points[near_surface(raw, points, SUPPORT_DISTANCE)]
         if len(on_raw) == 0:
             return {}
