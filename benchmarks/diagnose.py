@@ -106,7 +106,7 @@ def geo_push(work: Path, train_key: str, batches: int) -> None:
         pick = hi_neus.pick_queries(out.weights.detach().reshape(-1), out.sdf.detach().reshape(-1), geo, generator)
         queries, sdf, normals = (out.points.reshape(-1, 3)[pick], out.sdf.reshape(-1)[pick],
                                  out.gradients.reshape(-1, 3)[pick])
-        targets = sampler.draw(geo.targets or geo.points, generator)
+        targets = sampler.draw(geo.target_count, generator)
         cells = sdf.detach().abs() * geo.resolution / 2
         for band, chosen in zip(bands, (cells < 1, (cells >= 1) & (cells < 3), cells >= 3)):
             counts[band] += int(chosen.sum())

@@ -114,7 +114,7 @@ def ground_plane(points: np.ndarray, tolerance: float, rng: np.random.Generator,
         normal = normal / norm if normal[2] > 0 else -normal / norm
         offsets = (points - a) @ normal
         inliers = np.abs(offsets) < tolerance
-        if inliers.sum() > best_inliers and (offsets < -3 * tolerance).sum() <= max_below_share * inliers.sum():
+        if inliers.sum() > best_inliers and _nothing_under(offsets, inliers.sum(), tolerance, max_below_share):
             best_inliers, best = int(inliers.sum()), inliers
     if best is None or best_inliers < max(30, 0.1 * len(points)):
         return None
@@ -133,9 +133,15 @@ def ground_plane(points: np.ndarray, tolerance: float, rng: np.random.Generator,
             break
         inliers = refit
     height = float(np.median(points[inliers] @ normal))
-    if (points @ normal < height - 3 * tolerance).sum() > max_below_share * inliers.sum():
+    if not _nothing_under(points @ normal - height, inliers.sum(), tolerance, max_below_share):
         return None
     return GroundPlane(normal, height, spread)
+
+
+def _nothing_under(offsets: np.ndarray, on_plane: int, tolerance: float, max_share: float) -> bool:
+    """Whether at most `max_share` × `on_plane` points lie over three tolerances below a plane
+    (`offsets`: signed heights above it)."""
+    return (offsets < -3 * tolerance).sum() <= max_share * on_plane
 
 
 def normalize_scene(camera_centres: np.ndarray, viewing_directions: np.ndarray, camera_ups: np.ndarray,

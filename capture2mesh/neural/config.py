@@ -143,6 +143,11 @@ class HiNeusConfig:
     Detached, the example (seed 0) meshed as fog: held-out PSNR 24.34 dB against 25.34 attached,
     raw Noise 66.6 % against 19.8 % (ablation of 2026-12-16)."""
 
+    @property
+    def target_count(self) -> int:
+        """Targets x_t drawn per step: `targets`, else as many as `points`."""
+        return self.targets or self.points
+
 
 @dataclass(frozen=True)
 class TrainConfig:

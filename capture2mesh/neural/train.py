@@ -127,7 +127,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         if config.hi_neus.enabled and not stopped:
             buffer.record(out.points.detach(), out.weights.detach(), out.sdf.detach())
             if sampler is not None and step >= config.hi_neus.start_step:
-                targets = sampler.draw(config.hi_neus.targets or config.hi_neus.points, generator)
+                targets = sampler.draw(config.hi_neus.target_count, generator)
                 if targets is not None and config.hi_neus.project_targets:
                     targets = hi_neus.onto_surface(fields.sdf, targets, 2.0 / config.hi_neus.resolution)
                 if targets is not None:
