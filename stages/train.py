@@ -29,7 +29,8 @@ class TrainParams:
                    "object 3.7 dB of masked PSNR with the analytic gradient, so float32 is the default.")
     steps: int = setting(1600, "Optimization steps (2–3.5 min on 2 CPU cores at the preview sizes).")
     rays_per_step: int = setting(
-        1024, "Rays per step, drawn across all training views. 1024 rather than 512: the per-step costs that do not "
+        1024, "Rays per step that cross the unit sphere, drawn across all training views; the rays that miss it are "
+              "drawn too, in their share of the pixels, and cost no SDF sample (background only). 1024 rather than 512: the per-step costs that do not "
               "grow with the rays (Adam, L_geo, per-op overhead) are shared by twice the samples, 1.2× the samples/s, "
               "and the example's held-out PSNR was 0.7–1.8 dB higher on each of 3 seeds, both methods (ablation of 2026-12-15 "
               "against that of 1a74a7f at 512).")
@@ -133,7 +134,7 @@ def train_config(params: TrainParams, native_bfloat16: bool = False) -> TrainCon
 
 class TrainStage(Stage):
     name = "train"
-    version = "8"
+    version = "9"
     summary = "Train the SDF and colour fields with Hi-NeuS (no masks)."
     Params = TrainParams
     inputs = ("normalize",)

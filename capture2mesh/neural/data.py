@@ -11,6 +11,8 @@ import numpy as np
 import torch
 
 from capture2mesh.cameras import OPENCV_TO_OPENGL as OPENGL_TO_OPENCV  # its own inverse
+from capture2mesh.errors import StageFailed
+from capture2mesh.neural.rendering import sphere_interval
 
 @dataclass
 class View:
@@ -49,15 +51,33 @@ def load_views(folder: Path, max_side: int, device: torch.device) -> list[View]:
 
 
 class RayBank:
-    """All training pixels of all training views; random batches across views each step."""
+    """All training pixels of all training views; random batches across views each step.
+
+    A batch holds `count` rays that cross the unit sphere, drawn uniformly among those, and rays
+    that miss it (background only, no SDF sample) in the share they have among all pixels: every
+    pixel is as likely as any other to be drawn, and each step evaluates the SDF on the same
+    number of samples whatever part of the frames the sphere fills (30 % of the example's pixels
+    miss it, 2 % of DTU 24's)."""
 
     def __init__(self, views: list[View]):
         self.origins = torch.cat([v.origins for v in views])
         self.directions = torch.cat([v.directions for v in views])
         self.rgb = torch.cat([v.rgb.reshape(-1, 3) for v in views])
+        crossing = sphere_interval(self.origins, self.directions)[2]
+        self.crossing, self.missing = crossing.nonzero().squeeze(1), (~crossing).nonzero().squeeze(1)
+        if len(self.crossing) == 0:
+            raise StageFailed("No camera ray crosses the unit sphere the capture was normalized into.",
+                              "Check the normalize stage's output (transforms.json): the cameras should face its centre.")
+        self.misses_per_crossing = len(self.missing) / len(self.crossing)
 
     def sample(self, count: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        index = torch.randint(len(self.rgb), (count,), device=self.rgb.device, generator=generator)
+        """`count` crossing rays, then round(count × misses per crossing ray) missing ones."""
+        device = self.rgb.device
+        index = self.crossing[torch.randint(len(self.crossing), (count,), device=device, generator=generator)]
+        misses = round(count * self.misses_per_crossing)
+        if misses:
+            drawn = torch.randint(len(self.missing), (misses,), device=device, generator=generator)
+            index = torch.cat([index, self.missing[drawn]])
         return self.origins[index], self.directions[index], self.rgb[index]
 
 

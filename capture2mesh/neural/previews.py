@@ -22,7 +22,8 @@ def normal_map(fields: Fields, view: View, render: RenderConfig, chunk: int = 40
     for o, d in zip(view.origins.split(chunk), view.directions.split(chunk)):
         out = render_rays(fields, o, d, render, 1.0, generator, create_graph=False)
         unit = out.gradients / out.gradients.norm(dim=-1, keepdim=True).clamp_min(1e-6)
-        normals.append((out.weights[..., None] * unit).sum(1).detach())
+        crossing = (out.weights[..., None] * unit).sum(1).detach()
+        normals.append(torch.zeros_like(o).index_copy(0, out.crossing.nonzero().squeeze(1), crossing))
         opacity.append(out.opacity.detach())
     normal, alpha = torch.cat(normals), torch.cat(opacity)[:, None].clamp(0, 1)
     colour = (normal * 0.5 + 0.5) * alpha + (1 - alpha)

@@ -13,26 +13,33 @@ from capture2mesh.neural.fields import Fields
 
 @dataclass
 class RenderOutput:
+    """Per ray: color, opacity, depth (R rays). Per sample: weights, points, sdf, gradients, for
+    the C rays that cross the unit sphere only (`crossing`), in their order: the SDF is evaluated
+    on nothing else."""
+
     color: torch.Tensor  # R, 3
-    opacity: torch.Tensor  # R: foreground weight sum
-    weights: torch.Tensor  # R, S: foreground rendering weights w_i = T_i α_i
-    points: torch.Tensor  # R, S, 3: sample positions
-    sdf: torch.Tensor  # R, S
-    gradients: torch.Tensor  # R, S, 3: ∇f (differentiable)
-    depth: torch.Tensor  # R
-    laplacian: torch.Tensor | None = None  # R·S: Δf, where the backbone gives it (neuralangelo)
+    opacity: torch.Tensor  # R: foreground weight sum (0 where the ray misses the sphere)
+    weights: torch.Tensor  # C, S: foreground rendering weights w_i = T_i α_i
+    points: torch.Tensor  # C, S, 3: sample positions
+    sdf: torch.Tensor  # C, S
+    gradients: torch.Tensor  # C, S, 3: ∇f (differentiable)
+    depth: torch.Tensor  # R (0 where the ray misses the sphere)
+    crossing: torch.Tensor  # R bool: the rays the per-sample tensors belong to
+    laplacian: torch.Tensor | None = None  # C·S: Δf, where the backbone gives it (neuralangelo)
     color_fraction: float = 1.0  # share of the samples the colour network was evaluated on
 
 
 def sphere_interval(origins: torch.Tensor, directions: torch.Tensor, min_near: float = 0.05):
-    """Where each ray crosses the unit sphere; rays that miss get an empty interval at the origin."""
+    """Where each ray crosses the unit sphere, and whether it does. For a ray that misses, near =
+    far = its closest approach to the centre: what lies beyond is all background."""
     b = (origins * directions).sum(-1)
     disc = b * b - ((origins * origins).sum(-1) - 1.0)
     hit = disc > 0
     root = disc.clamp_min(0).sqrt()
     near = (-b - root).clamp_min(min_near)
     far = torch.maximum(-b + root, near + 1e-3)
-    return torch.where(hit, near, torch.zeros_like(near)), torch.where(hit, far, torch.full_like(far, 1e-3)), hit
+    closest = (-b).clamp_min(min_near)
+    return torch.where(hit, near, closest), torch.where(hit, far, closest), hit
 
 
 def neus_alpha(sdf: torch.Tensor, cos: torch.Tensor, dists: torch.Tensor, inv_s: torch.Tensor) -> torch.Tensor:
@@ -62,7 +69,46 @@ def _sample_pdf(bins: torch.Tensor, weights: torch.Tensor, count: int, generator
 def render_rays(fields: Fields, origins: torch.Tensor, directions: torch.Tensor, config: RenderConfig,
                 cos_anneal: float, generator: torch.Generator | None = None,
                 create_graph: bool = True) -> RenderOutput:
-    near, far, _ = sphere_interval(origins, directions)
+    """Colours of the rays: the SDF foreground inside the unit sphere over the NeRF++ background
+    beyond it. A ray that misses the sphere is background alone and costs no SDF sample."""
+    near, far, crossing = sphere_interval(origins, directions)
+    background = _background(fields, origins, directions, far, config, generator)
+    if bool(crossing.all()):  # the training batches' crossing part, most evaluation chunks
+        out = _foreground(fields, origins, directions, near, far, config, cos_anneal, generator, create_graph)
+        return RenderOutput(out.color + (1 - out.opacity)[:, None] * background, out.opacity, out.weights,
+                            out.points, out.sdf, out.gradients, out.depth, crossing, out.laplacian,
+                            out.color_fraction)
+    index = crossing.nonzero().squeeze(1)
+    rays, samples = len(origins), config.coarse_samples + config.fine_samples
+    zeros = origins.new_zeros(rays)
+    if len(index) == 0:
+        empty = origins.new_zeros(0, samples)
+        return RenderOutput(background, zeros, empty, empty[..., None].expand(0, samples, 3), empty,
+                            empty[..., None].expand(0, samples, 3), zeros, crossing)
+    out = _foreground(fields, origins[index], directions[index], near[index], far[index], config, cos_anneal,
+                      generator, create_graph)
+    color = background.index_copy(0, index, out.color + (1 - out.opacity)[:, None] * background[index])
+    return RenderOutput(color, zeros.index_copy(0, index, out.opacity), out.weights, out.points, out.sdf,
+                        out.gradients, zeros.index_copy(0, index, out.depth), crossing, out.laplacian,
+                        out.color_fraction)
+
+
+@dataclass
+class _Foreground:
+    color: torch.Tensor  # C, 3: Σ w_i c_i, before the background
+    opacity: torch.Tensor
+    weights: torch.Tensor
+    points: torch.Tensor
+    sdf: torch.Tensor
+    gradients: torch.Tensor
+    depth: torch.Tensor
+    laplacian: torch.Tensor | None
+    color_fraction: float
+
+
+def _foreground(fields: Fields, origins, directions, near, far, config: RenderConfig, cos_anneal: float,
+                generator: torch.Generator | None, create_graph: bool) -> _Foreground:
+    """NeuS inside the unit sphere, for rays that cross it: coarse samples place the fine ones."""
     rays, device = len(origins), origins.device
     steps = torch.linspace(0, 1, config.coarse_samples + 1, device=device)[:-1]
     jitter = torch.rand(rays, config.coarse_samples, device=device, generator=generator) / config.coarse_samples
@@ -88,12 +134,8 @@ def render_rays(fields: Fields, origins: torch.Tensor, directions: torch.Tensor,
     colors, seen = _sample_colors(fields, points.reshape(-1, 3), flat_dirs, gradients, features,
                                   weights.detach().reshape(-1), config.color_min_weight)
     foreground = (weights[..., None] * colors.reshape(rays, -1, 3)).sum(1)
-    opacity = weights.sum(-1)
-    background = _background(fields, origins, directions, far, config, generator)
-    color = foreground + (1 - opacity)[:, None] * background
-    depth = (weights * mid).sum(-1)
-    return RenderOutput(color, opacity, weights, points, sdf.reshape(rays, -1),
-                        gradients.reshape(rays, -1, 3), depth, laplacian, color_fraction=seen)
+    return _Foreground(foreground, weights.sum(-1), weights, points, sdf.reshape(rays, -1),
+                       gradients.reshape(rays, -1, 3), (weights * mid).sum(-1), laplacian, seen)
 
 
 def _sample_colors(fields: Fields, points, directions, gradients, features, weights: torch.Tensor,

@@ -10,7 +10,7 @@ from capture2mesh.neural import hi_neus
 from capture2mesh.neural.config import FieldConfig, GridConfig, HiNeusConfig, RenderConfig
 from capture2mesh.neural.encodings import GridEncoding
 from capture2mesh.neural.fields import ColorField, Fields, SDFField
-from capture2mesh.neural.rendering import composite, neus_alpha, render_rays, sphere_interval
+from capture2mesh.neural.rendering import _background, composite, neus_alpha, render_rays, sphere_interval
 
 
 def test_sdf_starts_as_the_init_sphere():
@@ -39,6 +39,28 @@ def test_ray_through_the_centre_spans_the_diameter():
                                      torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]]))
     assert hit.tolist() == [True, False]
     assert math.isclose(near[0].item(), 2.0, abs_tol=1e-6) and math.isclose(far[0].item(), 4.0, abs_tol=1e-6)
+    # the miss: its background starts where it passes closest to the centre
+    assert math.isclose(near[1].item(), 3.0, abs_tol=1e-6) and math.isclose(far[1].item(), 3.0, abs_tol=1e-6)
+
+
+def test_a_ray_that_misses_the_sphere_is_background_alone_and_costs_no_sdf_sample():
+    torch.manual_seed(0)
+    fields = Fields(FieldConfig(grid=GridConfig(levels=4, log2_table=12, max_resolution=32)))
+    origins = torch.tensor([[0.0, 0.0, -3.0], [0.0, 2.0, -3.0], [0.3, 0.0, -3.0], [0.0, -1.5, -3.0]])
+    directions = torch.tensor([[0.0, 0.0, 1.0]]).repeat(4, 1)
+    render = RenderConfig(coarse_samples=8, fine_samples=4, background_samples=4)
+    out = render_rays(fields, origins, directions, render, 1.0, torch.Generator().manual_seed(3))
+    assert out.crossing.tolist() == [True, False, True, False]
+    assert out.weights.shape == (2, 12) and out.points.shape == (2, 12, 3)  # samples of the crossing rays only
+    assert out.opacity[~out.crossing].eq(0).all() and out.opacity[out.crossing].gt(0).all()
+    _, far, _ = sphere_interval(origins, directions)
+    background = _background(fields, origins, directions, far, render, torch.Generator().manual_seed(3))
+    assert torch.equal(out.color[~out.crossing], background[~out.crossing])
+    out.color[~out.crossing].sum().backward(retain_graph=True)
+    assert all(p.grad is None or not p.grad.any() for p in fields.sdf.parameters())  # the misses never reach the SDF
+    out.color[out.crossing].sum().backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in fields.sdf.parameters())
+    assert (out.points.norm(dim=-1) <= 1.0 + 1e-4).all()
 
 
 def test_sharp_sdf_puts_all_weight_at_the_surface_crossing():
