@@ -73,7 +73,7 @@ def render_rays(fields: Fields, origins: torch.Tensor, directions: torch.Tensor,
     beyond it. A ray that misses the sphere is background alone and costs no SDF sample."""
     near, far, crossing = sphere_interval(origins, directions)
     background = _background(fields, origins, directions, far, config, generator)
-    if bool(crossing.all()):  # the training batches' crossing part, most evaluation chunks
+    if bool(crossing.all()):  # a view filled by the sphere (DTU), the middle of most views
         out = _foreground(fields, origins, directions, near, far, config, cos_anneal, generator, create_graph)
         return RenderOutput(out.color + (1 - out.opacity)[:, None] * background, out.opacity, out.weights,
                             out.points, out.sdf, out.gradients, out.depth, crossing, out.laplacian,
@@ -95,6 +95,8 @@ def render_rays(fields: Fields, origins: torch.Tensor, directions: torch.Tensor,
 
 @dataclass
 class _Foreground:
+    """The foreground of crossing rays, before the background is composited under it."""
+
     color: torch.Tensor  # C, 3: Σ w_i c_i, before the background
     opacity: torch.Tensor
     weights: torch.Tensor
