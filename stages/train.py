@@ -30,7 +30,10 @@ class TrainParams:
     steps: int = setting(1600, "Optimization steps (2–3.5 min on 2 CPU cores at the preview sizes).")
     rays_per_step: int = setting(
         1024, "Rays per step that cross the unit sphere, drawn across all training views; the rays that miss it are "
-              "drawn too, in their share of the pixels, and cost no SDF sample (background only). 1024 rather than 512: the per-step costs that do not "
+              "drawn too, in their share of the pixels, and cost no SDF sample (background only): the SDF's work per step does not "
+              "depend on how much of the frames the sphere fills. On the example (70 % of its pixels cross), 1024 drawn over all "
+              "pixels gave 0.2 / 0.1 dB less held-out PSNR and 0.7 / 0.3 dB less masked PSNR (plain / Hi-NeuS, seed 0) in 0.7× "
+              "the time (ablation of 2026-12-16, -uniform against -misses). 1024 rather than 512: the per-step costs that do not "
               "grow with the rays (Adam, L_geo, per-op overhead) are shared by twice the samples, 1.2× the samples/s, "
               "and the example's held-out PSNR was 0.7–1.8 dB higher on each of 3 seeds, both methods (ablation of 2026-12-15 "
               "against that of 1a74a7f at 512).")
