@@ -61,6 +61,9 @@ def test_a_ray_that_misses_the_sphere_is_background_alone_and_costs_no_sdf_sampl
     out.color[out.crossing].sum().backward()
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in fields.sdf.parameters())
     assert (out.points.norm(dim=-1) <= 1.0 + 1e-4).all()
+    alone = render_rays(fields, origins[1::2], directions[1::2], render, 1.0, torch.Generator().manual_seed(3),
+                        create_graph=False)  # a chunk of misses only (an image's top rows)
+    assert alone.weights.shape == (0, 12) and alone.opacity.eq(0).all() and alone.color.shape == (2, 3)
 
 
 def test_sharp_sdf_puts_all_weight_at_the_surface_crossing():
