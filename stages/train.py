@@ -183,12 +183,14 @@ class TrainStage(Stage):
                 "samples_per_second": result.samples_per_second, "psnr_holdout": result.psnr_holdout,
                 "holdout_views": result.holdout_views, "inv_s": round(result.inv_s, 2),
                 "color_fraction": result.color_fraction,
-                "final_losses": result.losses, "resumed_from_step": result.resumed_from}
+                "final_losses": result.losses, "resumed_from_step": result.resumed_from,
+                "pixels_outside_sphere_percent": result.pixels_outside_sphere_percent}
 
     def report(self, folder: Path, figures: dict[str, Any]) -> list[Section]:
         from capture2mesh.neural.plots import training_curves_png
 
-        rows = [(k, figures[k]) for k in ("steps", "seconds", "samples_per_second", "psnr_holdout", "inv_s", "device")
+        rows = [(k, figures[k]) for k in ("steps", "seconds", "samples_per_second", "psnr_holdout", "inv_s",
+                                           "pixels_outside_sphere_percent", "device")
                 if k in figures]
         previews = "".join(image_file(path, "normals", caption=f"step {int(path.stem.split('_')[1])}")
                            for path in sorted((folder / "previews").glob("step_*.png")))

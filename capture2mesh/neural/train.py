@@ -39,6 +39,7 @@ class TrainResult:
     holdout_views: int
     resumed_from: int = 0
     history: list[dict] = field(default_factory=list)
+    pixels_outside_sphere_percent: float = 0.0  # training pixels whose ray misses the unit sphere (background only)
 
 
 def build_fields(config: TrainConfig, device: torch.device) -> Fields:
@@ -177,7 +178,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         round(steps_run * config.rays_per_step * samples_per_ray / max(seconds, 1e-9), 1),
         {k: round(v, 6) for k, v in last.items() if isinstance(v, float) and k != "color_fraction"},
         fields.variance.inv_s().detach().item(), round(last.get("color_fraction", 1.0), 3), psnr, len(held_out),
-        start, history)
+        start, history, round(100 * len(bank.missing) / len(bank.rgb), 1))
 
 
 def inv_s_floor(step: int, config: TrainConfig, initial: float) -> float:

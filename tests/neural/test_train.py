@@ -48,6 +48,28 @@ def test_training_is_reproducible_and_learns(unit_capture, tmp_path):
     assert first.history[-1]["rgb"] < first.history[0]["rgb"]
     assert first.holdout_views == 6 and first.psnr_holdout is not None and first.psnr_holdout > 5
     assert any("geo_cd" in row for row in first.history)  # Hi-NeuS switched on
+    assert first.pixels_outside_sphere_percent == 0.0  # this capture's sphere fills every frame
+
+
+def test_rays_that_miss_the_sphere_train_the_background_and_their_share_is_reported(unit_capture, tmp_path):
+    from capture2mesh.neural.data import load_views, split_views
+    from capture2mesh.neural.rendering import sphere_interval
+
+    far = tmp_path / "far"  # the same frames, the cameras twice as far out: the sphere fills part of them
+    far.mkdir()
+    transforms = json.loads((unit_capture / "transforms.json").read_text())
+    for frame in transforms["frames"]:
+        matrix = np.asarray(frame["transform_matrix"])
+        matrix[:3, 3] *= 2.0
+        frame["transform_matrix"] = matrix.tolist()
+    (far / "transforms.json").write_text(json.dumps(transforms))
+    (far / "images").symlink_to(unit_capture / "images")
+    (tmp_path / "run").mkdir()
+    result = train(far, tmp_path / "run", TINY, torch.device("cpu"))[1]
+    views = split_views(load_views(far, TINY.image_max_side, torch.device("cpu")), TINY.holdout_every)[0]
+    crossing = torch.cat([sphere_interval(v.origins, v.directions)[2] for v in views])
+    assert 0 < result.pixels_outside_sphere_percent == round(100 * (~crossing).float().mean().item(), 1) < 100
+    assert result.history[-1]["rgb"] < result.history[0]["rgb"] and result.psnr_holdout is not None
 
 
 def test_the_held_out_psnr_of_a_model_is_the_same_at_every_evaluation(unit_capture, tmp_path):
