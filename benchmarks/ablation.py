@@ -56,6 +56,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("variants", nargs="+", help="train.* overrides per variant, e.g. w_geo=1.0,geo_margin=1")
     parser.add_argument("--mesh", type=Path, help="Render this textured mesh instead of the bundled example object.")
+    parser.add_argument("--mesh-up", choices=("y", "z"), default="y", help="The mesh file's up axis.")
     parser.add_argument("--work", type=Path, help="Work directory, kept between runs (default: results/.work/<capture>).")
     parser.add_argument("--capture", type=Path, help="An already rendered capture (default: rendered beside the work directory).")
     parser.add_argument("--name", help="Appended to the results' file name (`…-ablation-<capture>-<name>`), so that a "
@@ -66,7 +67,7 @@ def main() -> None:
     work = args.work or RESULTS / ".work" / name
     capture = args.capture or work.parent / f"{work.name}-capture"
     if not (capture / "video.mp4").exists():
-        render_example(capture, ExampleSpec(mesh=str(args.mesh)) if args.mesh else ExampleSpec())
+        render_example(capture, ExampleSpec(mesh=str(args.mesh), mesh_up=args.mesh_up) if args.mesh else ExampleSpec())
     rows = []
     for variant in args.variants:
         rows.append(variant_row(capture, work, variant))

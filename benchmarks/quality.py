@@ -26,7 +26,11 @@ from capture2mesh.evaluation.synthetic import grade
 from capture2mesh.synthetic.render import ExampleSpec, render_example
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-MESHES = {"duck": SHARED / "meshes" / "duck" / "duck.obj", "bunny": SHARED / "meshes" / "bunny" / "StanfordBunny.ply"}
+MESHES = {"duck": (SHARED / "meshes" / "duck" / "duck.obj", "y"),
+          "bunny": (SHARED / "meshes" / "bunny" / "StanfordBunny.ply", "z")}
+"""Each mesh with its file's up axis. The bunny scan is z-up (its flat, open base lies at z ≈ 0):
+until 2026-12-16 the bench read it as y-up and rendered it lying on its side, its base's holes
+facing the cameras."""
 VARIANTS = {"plain (ngp)": {"hi_neus": "false"}, "Hi-NeuS (ngp)": {"hi_neus": "true"}}
 EXTRA_SEEDS = (1, 2)
 """The example is also trained with these seeds (same frames and poses): in the bench of 955862a the
@@ -168,10 +172,10 @@ def run_suite(tmp: Path, quick: bool) -> list[dict]:
     for seed in EXTRA_SEEDS:  # one seed decides as much as the method (raw mesh only: the figures of #6)
         rows += _guarded(f"example, seed {seed}", lambda: synthetic_rows(
             f"example, seed {seed}", example, tmp / "work-quality-example", {**train, "seed": str(seed)}, export=False))
-    for name, mesh in MESHES.items():
+    for name, (mesh, up) in MESHES.items():
         if mesh.exists():
             capture = tmp / f"quality-{name}"
-            render_example(capture, ExampleSpec(mesh=str(mesh)))
+            render_example(capture, ExampleSpec(mesh=str(mesh), mesh_up=up))
             rows += _guarded(name, lambda: synthetic_rows(name, capture, tmp / f"work-quality-{name}", train))
     for scan in ("dtu_scan24", "dtu_scan37"):
         if (SHARED / scan).exists():

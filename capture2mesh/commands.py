@@ -26,7 +26,8 @@ def example(
     width: int = typer.Option(320, help="Frame width in pixels."),
     height: int = typer.Option(240, help="Frame height in pixels."),
     seed: int = typer.Option(0, help="Random seed (same seed, same capture)."),
-    mesh: Optional[Path] = typer.Option(None, help="A textured mesh (OBJ/PLY/GLB, y-up) to render instead of the procedural object."),
+    mesh: Optional[Path] = typer.Option(None, help="A textured mesh (OBJ/PLY/GLB) to render instead of the procedural object."),
+    mesh_up: str = typer.Option("y", help="The mesh file's up axis: y (glTF, most OBJ exports) or z (many scans)."),
     supersample: int = typer.Option(2, help="Antialiasing: rays per pixel along each axis."),
 ) -> None:
     """Render the bundled example capture: an orbit video of a textured object, with ground truth."""
@@ -37,8 +38,10 @@ def example(
         raise InputError("Bad example size.", "Use --frames ≥ 2 and even --width/--height ≥ 16.")
     if mesh is not None and not mesh.exists():
         raise InputError(f"The mesh {mesh} does not exist.", "Check the path.")
+    if mesh_up not in ("y", "z"):
+        raise InputError(f"--mesh-up {mesh_up} is not an axis this command knows.", "Use --mesh-up y or --mesh-up z.")
     spec = ExampleSpec(frames=frames, width=width, height=height, seed=seed,
-                       mesh=str(mesh) if mesh else None, supersample=supersample)
+                       mesh=str(mesh) if mesh else None, mesh_up=mesh_up, supersample=supersample)
     temporary = out_dir.with_name(f".{out_dir.name}.partial")
     shutil.rmtree(temporary, ignore_errors=True)
     try:

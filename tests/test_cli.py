@@ -20,7 +20,7 @@ SMALL = ["--set", "frames.target_frames=6", "--set", "frames.min_frames=3", "--u
     (["run"], ["--out", "--work", "--preset", "--set", "--until", "--from", "--force"]),
     (["stage"], ["--work", "--set"]),
     (["status"], ["--work", "--json"]),
-    (["example"], ["--frames", "--seed", "--mesh"]),
+    (["example"], ["--frames", "--seed", "--mesh", "--mesh-up"]),
     (["batch"], ["--out", "--jobs", "--executor", "--address", "--formats"]),
     (["psnr"], ["--work", "--masks", "--max-side"]),
 ])
@@ -51,6 +51,7 @@ def test_console_script_is_installed():
     (["run", "{video}", "--out", "x.fbx"], "cannot write '.fbx'"),
     (["status", "--work", "{tmp}/nowhere"], "not a capture2mesh work directory"),
     (["stage", "frames", "--work", "{tmp}/nowhere"], "not a capture2mesh work directory"),
+    (["example", "{tmp}/capture", "--mesh", "{video}", "--mesh-up", "x"], "Use --mesh-up y or --mesh-up z"),
 ])
 def test_bad_usage_exits_2_with_a_clear_message(tiny_example, tmp_path, args, message):
     args = [a.format(video=tiny_example / "video.mp4", tmp=tmp_path) for a in args]

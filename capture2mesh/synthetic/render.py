@@ -35,6 +35,8 @@ class ExampleSpec:
     fps: int = 5
     mesh: str | None = None
     """A textured mesh to render instead of the procedural object (scaled to 1 unit high)."""
+    mesh_up: str = "y"
+    """The mesh file's up axis: "y" or "z"."""
 
 
 def orbit_cameras(spec: ExampleSpec, target_height: float, rng: np.random.Generator) -> np.ndarray:
@@ -155,7 +157,7 @@ def render_example(out: Path, spec: ExampleSpec,
     """Write video.mp4, images/, masks/, transforms.json, object.ply, ground.ply, scene.json."""
     rng = np.random.default_rng(spec.seed)
     if spec.mesh:
-        object_mesh, object_colour = load_user_mesh(Path(spec.mesh))
+        object_mesh, object_colour = load_user_mesh(Path(spec.mesh), up=spec.mesh_up)
     else:
         object_mesh, object_colour = procedural_object_mesh(), None
     parts = build_scene(rng, object_mesh, object_colour)

@@ -119,11 +119,14 @@ class UvTexture:
         return top * (1 - fv) + bottom * fv
 
 
-def load_user_mesh(path: Path, height: float = 1.0, y_up: bool = True) -> tuple[trimesh.Trimesh, ColourFn | None]:
-    """A textured mesh scaled to `height`, turned z-up, standing on z = 0 at the origin."""
+def load_user_mesh(path: Path, height: float = 1.0, up: str = "y") -> tuple[trimesh.Trimesh, ColourFn | None]:
+    """A textured mesh scaled to `height`, turned z-up, standing on z = 0 at the origin. `up`: the
+    file's up axis, "y" (glTF, OBJ from most tools) or "z" (scans such as the Stanford bunny here)."""
+    if up not in ("y", "z"):
+        raise ValueError(f"up must be 'y' or 'z', not {up!r}")
     loaded = trimesh.load(path, force="mesh", process=False)
     mesh = loaded.copy()
-    if y_up:
+    if up == "y":
         mesh.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
     lo, hi = mesh.bounds
     mesh.apply_translation([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
