@@ -161,23 +161,30 @@ def dtu_rows(scan: str, folder: Path, work: Path, train: dict[str, str]) -> list
     return rows
 
 
-def run_suite(tmp: Path, quick: bool) -> list[dict]:
-    """All scenes (quick: the example only, shorter training)."""
+SCENES = ("example", *MESHES, "dtu_scan24", "dtu_scan37")
+
+
+def run_suite(tmp: Path, quick: bool, scenes: tuple[str, ...] = SCENES, seed: int = 0) -> list[dict]:
+    """All scenes, or those named, trained with `seed` (quick: the example only, shorter training)."""
     train = {"steps": "150", "anneal_steps": "50", "geo_start": "60"} if quick else {}
-    example = tmp / "quality-example"
-    render_example(example, ExampleSpec(frames=30, width=240, height=180) if quick else ExampleSpec())
-    rows = _guarded("example", lambda: synthetic_rows("example", example, tmp / "work-quality-example", train))
-    if quick:
-        return rows
-    for seed in EXTRA_SEEDS:  # one seed decides as much as the method (raw mesh only: the figures of #6)
-        rows += _guarded(f"example, seed {seed}", lambda: synthetic_rows(
-            f"example, seed {seed}", example, tmp / "work-quality-example", {**train, "seed": str(seed)}, export=False))
+    if seed:
+        train["seed"] = str(seed)
+    rows = []
+    if "example" in scenes or quick:
+        example = tmp / "quality-example"
+        render_example(example, ExampleSpec(frames=30, width=240, height=180) if quick else ExampleSpec())
+        rows += _guarded("example", lambda: synthetic_rows("example", example, tmp / "work-quality-example", train))
+        if quick:
+            return rows
+        for seed in EXTRA_SEEDS:  # one seed decides as much as the method (raw mesh only: the figures of #6)
+            rows += _guarded(f"example, seed {seed}", lambda: synthetic_rows(
+                f"example, seed {seed}", example, tmp / "work-quality-example", {**train, "seed": str(seed)}, export=False))
     for name, (mesh, up) in MESHES.items():
-        if mesh.exists():
+        if name in scenes and mesh.exists():
             capture = tmp / f"quality-{name}"
             render_example(capture, ExampleSpec(mesh=str(mesh), mesh_up=up))
             rows += _guarded(name, lambda: synthetic_rows(name, capture, tmp / f"work-quality-{name}", train))
     for scan in ("dtu_scan24", "dtu_scan37"):
-        if (SHARED / scan).exists():
+        if scan in scenes and (SHARED / scan).exists():
             rows += _guarded(scan, lambda: dtu_rows(scan, SHARED / scan, tmp / f"work-quality-{scan}", train))
     return rows

@@ -11,6 +11,9 @@ the date. Measures what exists today:
 - quality.py: plain backbone vs Hi-NeuS on the example, duck, bunny and DTU 24/37 (the paper's
   Table 1 columns), with training speed, held-out PSNR, peak memory, exported-mesh Noise%;
 - throughput.py: training samples/s of both methods from interleaved short runs (medians).
+
+`--scene bunny [--scene duck] [--seed 1]` runs only those scenes' plain-vs-Hi-NeuS rows (about
+5 min per synthetic scene) and writes <date>-<host>-bunny[-seed1].{json,md}.
 """
 
 from __future__ import annotations
@@ -97,10 +100,21 @@ def main() -> None:
                              "are not re-run. Default: a temporary folder.")
     parser.add_argument("--throughput", type=Path, metavar="CAPTURE",
                         help="Only the training-throughput rows, on this normalize stage folder.")
+    parser.add_argument("--scene", action="append", choices=quality.SCENES, metavar="SCENE",
+                        help="Only the plain-vs-Hi-NeuS rows of this scene (repeatable): "
+                             + ", ".join(quality.SCENES) + ".")
+    parser.add_argument("--seed", type=int, default=0, help="With --scene: the training seed of both methods.")
     args = parser.parse_args()
     commit = _commit()  # at the start: the code that runs, even if the tree moves on meanwhile
     if args.throughput:
         _write_results(commit, "-throughput", throughput.throughput_rows(args.throughput), [])
+        return
+    if args.scene:
+        scenes = tuple(dict.fromkeys(args.scene))
+        with (contextlib.nullcontext(str(args.keep)) if args.keep else tempfile.TemporaryDirectory()) as folder:
+            Path(folder).mkdir(parents=True, exist_ok=True)
+            _write_results(commit, "-" + "-".join(scenes) + (f"-seed{args.seed}" if args.seed else ""), [],
+                           quality.run_suite(Path(folder), False, scenes, args.seed))
         return
     spec = ExampleSpec(frames=30, width=240, height=180) if args.quick else ExampleSpec()
     rows = []
