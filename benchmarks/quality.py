@@ -176,9 +176,9 @@ def run_suite(tmp: Path, quick: bool, scenes: tuple[str, ...] = SCENES, seed: in
         rows += _guarded("example", lambda: synthetic_rows("example", example, tmp / "work-quality-example", train))
         if quick:
             return rows
-        for seed in EXTRA_SEEDS:  # one seed decides as much as the method (raw mesh only: the figures of #6)
-            rows += _guarded(f"example, seed {seed}", lambda: synthetic_rows(
-                f"example, seed {seed}", example, tmp / "work-quality-example", {**train, "seed": str(seed)}, export=False))
+        for extra in EXTRA_SEEDS:  # one seed decides as much as the method (raw mesh only: the figures of #6)
+            rows += _guarded(f"example, seed {extra}", lambda: synthetic_rows(
+                f"example, seed {extra}", example, tmp / "work-quality-example", {**train, "seed": str(extra)}, export=False))
     for name, (mesh, up) in MESHES.items():
         if name in scenes and mesh.exists():
             capture = tmp / f"quality-{name}"
