@@ -101,7 +101,11 @@ class TrainParams:
                                        "(0: targets follow the averaged weights as they are).")
     w_surf: float = setting(0.0, "Weight of L_surf (eq. 9: pulled points should have f = 0) inside L_geo. 0 by default: at our "
                                  "budgets 0.1 cost 0.5 dB of the object's PSNR and raised its masked Chamfer by 12 %.")
-    w_global: float = setting(0.1, "Weight of L_global (eq. 8: the buffer's |f| should match the distance to the targets) inside L_geo.")
+    w_global: float = setting(0.0, "Weight of L_global (eq. 8: the buffer's |f| should match the distance to the targets) inside "
+                                   "L_geo. 0 by default: at 0.1, on the example's seeds 0–2 and the bunny's 0–1 (ablation of "
+                                   "2026-12-16), the object's held-out PSNR was 0.09 dB lower on average and the example's masked "
+                                   "Chamfer 7–8 % higher on seeds 0 and 2; Noise% was lower (example seed 0: 32.9 % against 38.7 %, "
+                                   "plain 56.2 %).")
     image_max_side: int = setting(320, "Training images are resized to this longest side.")
     seed: int = setting(0, "Random seed.")
     device: Literal["auto", "cpu", "cuda"] = runtime("auto", "auto: CUDA when available, else the CPU.")
