@@ -105,7 +105,7 @@ class TrainParams:
                                    "L_geo. 0 by default: at 0.1, on the example's seeds 0–2 and the bunny's 0–1 (ablation of "
                                    "2026-12-16), the object's held-out PSNR was 0.09 dB lower on average and the example's masked "
                                    "Chamfer 7–8 % higher on seeds 0 and 2; Noise% was lower (example seed 0: 32.9 % against 38.7 %, "
-                                   "plain 56.2 %).")
+                                   "plain 56.2 %; DTU 37: 7.37 % against 9.33 %, plain 16.72 %, benches of a1f2502 and fd1ffaa).")
     image_max_side: int = setting(320, "Training images are resized to this longest side.")
     seed: int = setting(0, "Random seed.")
     device: Literal["auto", "cpu", "cuda"] = runtime("auto", "auto: CUDA when available, else the CPU.")
