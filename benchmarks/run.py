@@ -105,6 +105,8 @@ def main() -> None:
                              + ", ".join(quality.SCENES) + ".")
     parser.add_argument("--seed", type=int, default=0, help="With --scene: the training seed of both methods.")
     args = parser.parse_args()
+    if args.seed and not args.scene:
+        parser.error("--seed applies to --scene runs only (the full bench trains the example at seeds 0-2)")
     commit = _commit()  # at the start: the code that runs, even if the tree moves on meanwhile
     if args.throughput:
         _write_results(commit, "-throughput", throughput.throughput_rows(args.throughput), [])
