@@ -28,6 +28,7 @@ from run import RESULTS, _commit
 
 from capture2mesh.evaluation.synthetic import grade
 from capture2mesh.synthetic.render import ExampleSpec, render_example
+from capture2mesh.synthetic.scene import MESH_UP_AXES
 
 COLUMNS = (("train s", "train_s"), ("samples/s", "samples_per_s"), ("PSNR dB", "psnr_holdout_db"),
            ("masked PSNR dB", "psnr_masked_db"), ("unmasked CD % diag", "unmasked_cd_pct_diag"),
@@ -56,7 +57,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("variants", nargs="+", help="train.* overrides per variant, e.g. w_geo=1.0,geo_margin=1")
     parser.add_argument("--mesh", type=Path, help="Render this textured mesh instead of the bundled example object.")
-    parser.add_argument("--mesh-up", choices=("y", "z"), default="y", help="The mesh file's up axis.")
+    parser.add_argument("--mesh-up", choices=MESH_UP_AXES, default="y", help="The mesh file's up axis.")
     parser.add_argument("--work", type=Path, help="Work directory, kept between runs (default: results/.work/<capture>).")
     parser.add_argument("--capture", type=Path, help="An already rendered capture (default: rendered beside the work directory).")
     parser.add_argument("--name", help="Appended to the results' file name (`…-ablation-<capture>-<name>`), so that a "

@@ -32,13 +32,14 @@ def example(
 ) -> None:
     """Render the bundled example capture: an orbit video of a textured object, with ground truth."""
     from capture2mesh.synthetic.render import ExampleSpec, render_example
+    from capture2mesh.synthetic.scene import MESH_UP_AXES
 
     session: Session = ctx.obj
     if frames < 2 or width < 16 or height < 16 or width % 2 or height % 2 or supersample < 1:
         raise InputError("Bad example size.", "Use --frames ≥ 2 and even --width/--height ≥ 16.")
     if mesh is not None and not mesh.exists():
         raise InputError(f"The mesh {mesh} does not exist.", "Check the path.")
-    if mesh_up not in ("y", "z"):
+    if mesh_up not in MESH_UP_AXES:
         raise InputError(f"--mesh-up {mesh_up} is not an axis this command knows.", "Use --mesh-up y or --mesh-up z.")
     spec = ExampleSpec(frames=frames, width=width, height=height, seed=seed,
                        mesh=str(mesh) if mesh else None, mesh_up=mesh_up, supersample=supersample)

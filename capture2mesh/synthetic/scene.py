@@ -119,10 +119,14 @@ class UvTexture:
         return top * (1 - fv) + bottom * fv
 
 
+MESH_UP_AXES = ("y", "z")
+"""The up axes a mesh file may have: y (glTF, OBJ from most tools) or z (many scans)."""
+
+
 def load_user_mesh(path: Path, height: float = 1.0, up: str = "y") -> tuple[trimesh.Trimesh, ColourFn | None]:
     """A textured mesh scaled to `height`, turned z-up, standing on z = 0 at the origin. `up`: the
     file's up axis, "y" (glTF, OBJ from most tools) or "z" (scans such as the Stanford bunny here)."""
-    if up not in ("y", "z"):
+    if up not in MESH_UP_AXES:
         raise ValueError(f"up must be 'y' or 'z', not {up!r}")
     loaded = trimesh.load(path, force="mesh", process=False)
     mesh = loaded.copy()
