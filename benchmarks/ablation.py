@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import socket
 import sys
 import time
@@ -24,7 +22,7 @@ import trimesh
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from quality import _run, _training
-from run import RESULTS, _commit
+from run import RESULTS, _commit, machine
 
 from capture2mesh.evaluation.synthetic import grade
 from capture2mesh.synthetic.render import ExampleSpec, render_example
@@ -74,7 +72,7 @@ def main() -> None:
         rows.append(variant_row(capture, work, variant))
         print(json.dumps(rows[-1]), flush=True)
     result = {"date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "host": socket.gethostname(),
-              "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.platform()}",
+              "machine": machine(),
               "commit": commit, "command": " ".join(["python", *sys.argv]), "capture": name, "rows": rows}
     stem = f"{time.strftime('%Y-%m-%d')}-{socket.gethostname()}-ablation-{name}" + (f"-{args.name}" if args.name else "")
     (RESULTS / f"{stem}.json").write_text(json.dumps(result, indent=2) + "\n")

@@ -27,10 +27,13 @@ from capture2mesh.synthetic.render import ExampleSpec, render_example
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 MESHES = {"duck": (SHARED / "meshes" / "duck" / "duck.obj", "y"),
-          "bunny": (SHARED / "meshes" / "bunny" / "StanfordBunny.ply", "z")}
-"""Each mesh with its file's up axis. The bunny scan is z-up (its flat, open base lies at z ≈ 0):
-until 2026-12-16 the bench read it as y-up and rendered it lying on its side, its base's holes
-facing the cameras."""
+          "bunny": (SHARED / "meshes" / "bunny" / "StanfordBunny.ply", "z"),
+          "bunny-side": (SHARED / "meshes" / "bunny" / "StanfordBunny.ply", "y")}
+"""Each mesh with the axis that is up in the render. The bunny scan is z-up (its flat, open base
+lies at z ≈ 0): "bunny" stands on its base. "bunny-side" reads it as y-up, so it lies on a rounded
+flank with its ears sideways and its open base facing the cameras: an object resting on a curved
+side, where the reconstruction blends body and ground into a fillet that no view separates (the
+bench's "bunny" until 2026-12-16, by mistake)."""
 VARIANTS = {"plain (ngp)": {"hi_neus": "false"}, "Hi-NeuS (ngp)": {"hi_neus": "true"}}
 EXTRA_SEEDS = (1, 2)
 """The example is also trained with these seeds (same frames and poses): in the bench of 955862a the
@@ -161,7 +164,10 @@ def dtu_rows(scan: str, folder: Path, work: Path, train: dict[str, str]) -> list
     return rows
 
 
-SCENES = ("example", *MESHES, "dtu_scan24", "dtu_scan37")
+OPT_IN = ("bunny-side",)
+"""Scenes run only when named (`run.py --scene`), not by the full bench."""
+SCENES = ("example", *(name for name in MESHES if name not in OPT_IN), "dtu_scan24", "dtu_scan37")
+CHOICES = (*SCENES, *OPT_IN)
 
 
 def run_suite(tmp: Path, quick: bool, scenes: tuple[str, ...] = SCENES, seed: int = 0) -> list[dict]:

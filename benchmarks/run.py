@@ -13,7 +13,9 @@ the date. Measures what exists today:
 - throughput.py: training samples/s of both methods from interleaved short runs (medians).
 
 `--scene bunny [--scene duck] [--seed 1]` runs only those scenes' plain-vs-Hi-NeuS rows (about
-5 min per synthetic scene) and writes <date>-<host>-bunny[-seed1].{json,md}.
+5 min per synthetic scene on an Intel AMX machine, 8–10 on an AMD EPYC one) and writes
+<date>-<host>-bunny[-seed1].{json,md}. `--scene bunny-side` (the bunny lying on its flank) is run
+only when named.
 """
 
 from __future__ import annotations
@@ -100,9 +102,9 @@ def main() -> None:
                              "are not re-run. Default: a temporary folder.")
     parser.add_argument("--throughput", type=Path, metavar="CAPTURE",
                         help="Only the training-throughput rows, on this normalize stage folder.")
-    parser.add_argument("--scene", action="append", choices=quality.SCENES, metavar="SCENE",
+    parser.add_argument("--scene", action="append", choices=quality.CHOICES, metavar="SCENE",
                         help="Only the plain-vs-Hi-NeuS rows of this scene (repeatable): "
-                             + ", ".join(quality.SCENES) + ".")
+                             + ", ".join(quality.CHOICES) + f" ({', '.join(quality.OPT_IN)}: only when named).")
     parser.add_argument("--seed", type=int, default=0, help="With --scene: the training seed of both methods.")
     args = parser.parse_args()
     if args.seed and not args.scene:
@@ -153,11 +155,22 @@ def main() -> None:
     _write_results(commit, "-quick" if args.quick else "", rows, quality_rows)
 
 
+def machine() -> str:
+    """Architecture, CPU model, cores and OS. The CPU model matters: the same VM kind has come as an
+    Intel CPU with AMX and as an AMD EPYC with AVX2 only, whose training steps took 1.2–2× as long."""
+    try:
+        model = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                      if line.startswith("model name")), platform.processor())
+    except OSError:
+        model = platform.processor()
+    return f"{platform.machine()}, {model or 'unknown CPU'}, {os.cpu_count()} cores, {platform.platform()}"
+
+
 def _write_results(commit: str, suffix: str, rows: list[dict], quality_rows: list[dict]) -> None:
     result = {
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "host": socket.gethostname(),
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.platform()}",
+        "machine": machine(),
         "python": platform.python_version(),
         "commit": commit,
         "command": " ".join(["python", *sys.argv]),

@@ -29,7 +29,7 @@ def _one_run(capture: Path, steps: int, hi_neus: bool) -> dict:
 
     import torch
 
-    from capture2mesh.neural.device import flush_denormals
+    from capture2mesh.neural.device import flush_denormals, retain_freed_memory
     from capture2mesh.neural.train import train
     from stages.train import TrainParams, train_config
 
@@ -43,7 +43,8 @@ def _one_run(capture: Path, steps: int, hi_neus: bool) -> dict:
         times.append(now - last[0])
         last[0] = now
 
-    with flush_denormals(torch.device("cpu")), tempfile.TemporaryDirectory() as folder:
+    cpu = torch.device("cpu")
+    with flush_denormals(cpu), retain_freed_memory(cpu), tempfile.TemporaryDirectory() as folder:  # as the train stage
         train(capture, Path(folder), config, torch.device("cpu"), on_step)
     step = statistics.median(times[min(WARMUP, len(times) // 2):])
     samples = params.rays_per_step * (params.coarse_samples + params.fine_samples)

@@ -152,7 +152,7 @@ class TrainStage(Stage):
     def run(self, ctx: StageContext, params: TrainParams) -> dict[str, Any]:
         import torch
 
-        from capture2mesh.neural.device import flush_denormals, native_bfloat16, resolve_device
+        from capture2mesh.neural.device import flush_denormals, native_bfloat16, resolve_device, retain_freed_memory
         from capture2mesh.neural.train import config_dict, train
 
         if params.threads:
@@ -172,7 +172,7 @@ class TrainStage(Stage):
                                                       f"inv_s {terms['inv_s']:.0f} {rate / 1000:.0f}k samples/s")
                 seen["last"] = step
 
-            with flush_denormals(device):
+            with flush_denormals(device), retain_freed_memory(device):
                 fields, result = train(ctx.input("normalize"), ctx.resume_dir, config, device, on_step)
         torch.save({"fields": fields.state_dict()}, ctx.output("model.pt"))
         ctx.output("train_config.json").write_text(json.dumps(config_dict(config), indent=2))

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import ctypes.util
 from pathlib import Path
 from typing import Iterator
 
@@ -26,6 +28,42 @@ def flush_denormals(device: torch.device) -> Iterator[None]:
     finally:
         if enabled:
             torch.set_flush_denormal(False)
+
+
+_M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_THRESHOLD = -1, -2, -3  # glibc's mallopt parameters (malloc.h)
+_GLIBC_DEFAULTS = {_M_TRIM_THRESHOLD: 128 * 1024, _M_TOP_PAD: 0}
+"""Restored after the block. The mmap threshold stays at 32 MiB: glibc has no way back to its own
+rule, which raises the threshold to each freed mmapped block's size (up to 32 MiB) anyway."""
+
+
+def _glibc():
+    """The C library, if it is glibc (it has mallopt and malloc_trim); else None."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        return libc if hasattr(libc, "mallopt") and hasattr(libc, "malloc_trim") else None
+    except OSError:
+        return None
+
+
+@contextlib.contextmanager
+def retain_freed_memory(device: torch.device) -> Iterator[bool]:
+    """On the CPU with glibc, keep freed memory in the process while the block runs, then give it
+    back (malloc_trim). A training step allocates and frees tensors of megabytes; glibc serves the
+    larger ones with fresh mmaps and trims the heap top, so each step faults in tens of megabytes
+    anew, which a virtual machine makes slow. Kept, they are reused: page faults per step fell 3.5×
+    and samples/s rose by 5–6 % (two interleaved A/B runs of the preview preset on a 2-core AMD
+    EPYC VM, 2026-12-17). Yields whether it applied (not on other C libraries, nor on CUDA)."""
+    libc = _glibc() if device.type == "cpu" else None
+    applied = libc is not None and all(libc.mallopt(option, value) == 1 for option, value in (
+        (_M_MMAP_THRESHOLD, 32 * 1024 * 1024),  # glibc's ceiling: larger blocks are always mmapped
+        (_M_TRIM_THRESHOLD, 2 ** 31 - 1), (_M_TOP_PAD, 64 * 1024 * 1024)))
+    try:
+        yield applied
+    finally:
+        if libc is not None:
+            for option, value in _GLIBC_DEFAULTS.items():
+                libc.mallopt(option, value)
+            libc.malloc_trim(0)
 
 
 def native_bfloat16(device: torch.device) -> bool:
