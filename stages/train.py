@@ -27,7 +27,7 @@ class TrainParams:
         "float32", "Hidden layers of the colour network in bfloat16 (float32 accumulation and output layer; auto: where "
                    "the hardware runs bfloat16 natively). 1.2× faster steps here, but on one example capture it cost the "
                    "object 3.7 dB of masked PSNR with the analytic gradient, so float32 is the default.")
-    steps: int = setting(1600, "Optimization steps (2–3.5 min on 2 CPU cores at the preview sizes).")
+    steps: int = setting(1600, "Optimization steps (2–4 min on 2 CPU cores at the preview sizes).")
     rays_per_step: int = setting(
         1024, "Rays per step that cross the unit sphere, drawn across all training views; the rays that miss it are "
               "drawn too, in their share of the pixels, and cost no SDF sample (background only): the SDF's work per step does not "
