@@ -48,12 +48,12 @@ RESULTS = Path(__file__).resolve().parent / "results"
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
-def _commit() -> str:
-    """HEAD's short hash; in a copy of the tree without .git (an ablation run beside ongoing
-    edits), the CAPTURE2MESH_COMMIT the copy was made from."""
+def _commit(checkout: Path | None = None) -> str:
+    """HEAD's short hash (of this checkout, or of `checkout`); in a copy of the tree without .git
+    (an ablation run beside ongoing edits), the CAPTURE2MESH_COMMIT the copy was made from."""
     try:
         return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              cwd=Path(__file__).parent, check=True).stdout.strip()
+                              cwd=checkout or Path(__file__).parent, check=True).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return os.environ.get("CAPTURE2MESH_COMMIT", "unknown")
 
@@ -102,6 +102,8 @@ def main() -> None:
                              "are not re-run. Default: a temporary folder.")
     parser.add_argument("--throughput", type=Path, metavar="CAPTURE",
                         help="Only the training-throughput rows, on this normalize stage folder.")
+    parser.add_argument("--baseline", type=Path, metavar="CHECKOUT",
+                        help="With --throughput: this tree against another checkout, in alternating pairs of runs.")
     parser.add_argument("--scene", action="append", choices=quality.CHOICES, metavar="SCENE",
                         help="Only the plain-vs-Hi-NeuS rows of this scene (repeatable): "
                              + ", ".join(quality.CHOICES) + f" ({', '.join(quality.OPT_IN)}: only when named).")
@@ -110,8 +112,13 @@ def main() -> None:
     if args.seed and not args.scene:
         parser.error("--seed applies to --scene runs only (the full bench trains the example at seeds 0-2)")
     commit = _commit()  # at the start: the code that runs, even if the tree moves on meanwhile
+    if args.baseline and not args.throughput:
+        parser.error("--baseline applies to --throughput runs only")
     if args.throughput:
-        _write_results(commit, "-throughput", throughput.throughput_rows(args.throughput), [])
+        rows = throughput.paired_rows(args.throughput, args.baseline) if args.baseline else \
+            throughput.throughput_rows(args.throughput)
+        baseline = f"-vs-{_commit(args.baseline)}" if args.baseline else ""
+        _write_results(commit, f"-throughput{baseline}", rows, [])
         return
     if args.scene:
         scenes = tuple(dict.fromkeys(args.scene))

@@ -7,6 +7,7 @@ is the figure. L_geo is on from step 0, so every Hi-NeuS step pays for the whole
 preset it is on for the last three quarters of the steps).
 
     python benchmarks/throughput.py CAPTURE [--steps 200] [--repeats 5]   # CAPTURE: a normalize folder
+    python benchmarks/throughput.py CAPTURE --baseline OTHER_CHECKOUT      # this tree against another, paired
 """
 
 from __future__ import annotations
@@ -56,9 +57,7 @@ def throughput_rows(capture: Path, steps: int = 200, repeats: int = 5) -> list[d
     runs: dict[bool, list[dict]] = {False: [], True: []}
     for repeat in range(repeats):
         for hi_neus in ((False, True) if repeat % 2 == 0 else (True, False)):
-            child = subprocess.run([sys.executable, __file__, str(capture), "--steps", str(steps), "--child",
-                                    "hi" if hi_neus else "plain"], capture_output=True, text=True, check=True)
-            runs[hi_neus].append(json.loads(child.stdout.strip().splitlines()[-1]))
+            runs[hi_neus].append(_child(Path(__file__), capture, steps, hi_neus))
     rows = []
     for hi_neus, results in runs.items():
         rates = sorted(r["samples_per_s"] for r in results)
@@ -70,17 +69,49 @@ def throughput_rows(capture: Path, steps: int = 200, repeats: int = 5) -> list[d
     return rows
 
 
+def _child(script: Path, capture: Path, steps: int, hi_neus: bool) -> dict:
+    child = subprocess.run([sys.executable, str(script), str(capture), "--steps", str(steps), "--child",
+                            "hi" if hi_neus else "plain"], capture_output=True, text=True, check=True)
+    return json.loads(child.stdout.strip().splitlines()[-1])
+
+
+def paired_rows(capture: Path, baseline: Path, steps: int = 200, repeats: int = 4) -> list[dict]:
+    """This checkout against another (`baseline`, e.g. a `git worktree` of an earlier commit), one
+    method at a time, runs alternating between the two (A B, B A, …): this VM's speed drifts by up
+    to 2× over minutes, far more than most changes gain, so only runs side by side compare. The
+    figure is the median of the per-pair ratios."""
+    here, there = Path(__file__).resolve(), baseline.resolve() / "benchmarks" / "throughput.py"
+    if not there.is_file():
+        raise SystemExit(f"{there} not found: --baseline takes a checkout of this repository")
+    rows = []
+    for hi_neus in (False, True):
+        pairs = []
+        for repeat in range(repeats):
+            first, second = (here, there) if repeat % 2 == 0 else (there, here)
+            runs = {script: _child(script, capture, steps, hi_neus)["samples_per_s"] for script in (first, second)}
+            pairs.append((runs[here], runs[there]))
+        rows.append({"benchmark": f"throughput against {baseline}: {'Hi-NeuS' if hi_neus else 'plain'} (ngp)",
+                     "seconds": None, "ratio": round(statistics.median(a / b for a, b in pairs), 3),
+                     "samples_per_s": [a for a, _ in pairs], "baseline_samples_per_s": [b for _, b in pairs],
+                     "how": f"{repeats} pairs of {steps}-step runs, alternating order; ratio = median of this / baseline"})
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("capture", type=Path, help="a normalize stage folder (transforms.json, images/)")
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--baseline", type=Path, metavar="CHECKOUT",
+                        help="Compare with this checkout of the repository, in alternating pairs of runs.")
     parser.add_argument("--child", choices=("plain", "hi"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         print(json.dumps(_one_run(args.capture, args.steps, args.child == "hi")))
         return
-    for row in throughput_rows(args.capture, args.steps, args.repeats):
+    rows = paired_rows(args.capture, args.baseline, args.steps, args.repeats) if args.baseline else \
+        throughput_rows(args.capture, args.steps, args.repeats)
+    for row in rows:
         print(json.dumps(row))
 
 

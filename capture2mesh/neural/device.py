@@ -51,8 +51,9 @@ def retain_freed_memory(device: torch.device) -> Iterator[bool]:
     back (malloc_trim). A training step allocates and frees tensors of megabytes; glibc serves the
     larger ones with fresh mmaps and trims the heap top, so each step faults in tens of megabytes
     anew, which a virtual machine makes slow. Kept, they are reused: page faults per step fell 3.5×
-    and samples/s rose by 5–6 % (two interleaved A/B runs of the preview preset on a 2-core AMD
-    EPYC VM, 2026-12-17). Yields whether it applied (not on other C libraries, nor on CUDA)."""
+    and samples/s rose 1.13× (plain) and 1.16× (Hi-NeuS), the medians of 4 alternating pairs of runs
+    of the preview preset on a 2-core AMD EPYC VM (benchmarks/results/2026-12-17-vm-throughput-vs-6c2c65b.md).
+    Yields whether it applied (not on other C libraries, nor on CUDA)."""
     libc = _glibc() if device.type == "cpu" else None
     applied = libc is not None and all(libc.mallopt(option, value) == 1 for option, value in (
         (_M_MMAP_THRESHOLD, 32 * 1024 * 1024),  # glibc's ceiling: larger blocks are always mmapped
