@@ -46,7 +46,7 @@ def _one_run(capture: Path, steps: int, hi_neus: bool) -> dict:
 
     cpu = torch.device("cpu")
     with flush_denormals(cpu), retain_freed_memory(cpu), tempfile.TemporaryDirectory() as folder:  # as the train stage
-        train(capture, Path(folder), config, torch.device("cpu"), on_step)
+        train(capture, Path(folder), config, cpu, on_step)
     step = statistics.median(times[min(WARMUP, len(times) // 2):])
     samples = params.rays_per_step * (params.coarse_samples + params.fine_samples)
     return {"step_ms": round(step * 1000, 2), "samples_per_s": round(samples / step)}
