@@ -13,7 +13,7 @@ the date. Measures what exists today:
 - throughput.py: training samples/s of both methods from interleaved short runs (medians).
 
 `--scene bunny [--scene duck] [--seed 1]` runs only those scenes' plain-vs-Hi-NeuS rows (about
-5 min per synthetic scene on an Intel AMX machine, 8–10 on an AMD EPYC one) and writes
+5 min per synthetic scene on an Intel AMX machine, 8–12 on an AMD EPYC one) and writes
 <date>-<host>-bunny[-seed1].{json,md}. `--scene bunny-side` (the bunny lying on its flank) is run
 only when named.
 """
@@ -164,7 +164,7 @@ def main() -> None:
 
 def machine() -> str:
     """Architecture, CPU model, cores and OS. The CPU model matters: the same VM kind has come as an
-    Intel CPU with AMX and as an AMD EPYC with AVX2 only, whose training steps took 1.2–2× as long."""
+    Intel CPU with AMX and as an AMD EPYC with AVX2 only, whose training steps took 1.4–2.3× as long."""
     try:
         model = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
                       if line.startswith("model name")), platform.processor())
