@@ -30,10 +30,10 @@ MESHES = {"duck": (SHARED / "meshes" / "duck" / "duck.obj", "y"),
           "bunny": (SHARED / "meshes" / "bunny" / "StanfordBunny.ply", "z"),
           "bunny-side": (SHARED / "meshes" / "bunny" / "StanfordBunny.ply", "y")}
 """Each mesh with the axis that is up in the render. The bunny scan is z-up (its flat, open base
-lies at z ≈ 0): "bunny" stands on its base. "bunny-side" reads it as y-up, so it lies on a rounded
-flank with its ears sideways and its open base facing the cameras: an object resting on a curved
-side. Where its surface curves under the body towards the contact, seen only at grazing angles, the
-reconstruction drops a wall to the floor instead (the bench's "bunny" until 2026-12-16, by mistake)."""
+lies at z ≈ 0): "bunny" stands on its base. "bunny-side" reads it as y-up, as the bench's "bunny"
+did by mistake until 2026-12-16, so it lies on a rounded flank with its ears sideways and its open
+base facing the cameras: an object resting on a curved side. Where its surface curves under the
+body towards the contact, seen only at grazing angles, the reconstruction drops a wall to the floor."""
 VARIANTS = {"plain (ngp)": {"hi_neus": "false"}, "Hi-NeuS (ngp)": {"hi_neus": "true"}}
 EXTRA_SEEDS = (1, 2)
 """The example is also trained with these seeds (same frames and poses): in the bench of 955862a the
