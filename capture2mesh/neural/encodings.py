@@ -9,6 +9,7 @@ from torch import nn
 
 from capture2mesh.neural.config import GridConfig
 from capture2mesh.neural.native import grid as native_grid
+from capture2mesh.neural.native import library as native
 
 _PRIMES = (1, 2654435761, 805459861)  # instant-ngp's spatial hash
 
@@ -38,7 +39,7 @@ class GridEncoding(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x: (N, 3) in [0, 1) → (N, levels × features)."""
         if self.serves_natively(x):
-            encoded = native_grid.GridFunction.apply(x, self.table, native_grid.load(), self._native_meta())
+            encoded = native_grid.GridFunction.apply(x, self.table, native.load(), self._native_meta())
         else:
             encoded = self.torch_forward(x)
         if self.active_levels < self.config.levels:
@@ -48,7 +49,7 @@ class GridEncoding(nn.Module):
     def serves_natively(self, x: torch.Tensor) -> bool:
         """Whether the compiled kernel computes this encoding (CPU, float32, x without gradient)."""
         return (self.config.native and x.device.type == "cpu" and not x.requires_grad and x.dtype == torch.float32
-                and native_grid.load() is not None)
+                and native.load() is not None)
 
     def native_input_gradient(self, x: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
         """Jᵀ s (N × 3) for the encoding's exact Jacobian J in x, from the compiled kernel (see
@@ -56,7 +57,7 @@ class GridEncoding(nn.Module):
         (N × levels·features)."""
         if self.active_levels < self.config.levels:
             s = s * self._active_mask(s.device).to(s.dtype)
-        return native_grid.GridInputGradient.apply(x, self.table, s, native_grid.load(), self._native_meta())
+        return native_grid.GridInputGradient.apply(x, self.table, s, native.load(), self._native_meta())
 
     def _active_mask(self, device: torch.device) -> torch.Tensor:
         return (torch.arange(self.config.levels, device=device) < self.active_levels).repeat_interleave(

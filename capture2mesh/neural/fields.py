@@ -9,7 +9,7 @@ from torch import nn
 
 from capture2mesh.neural.config import FieldConfig
 from capture2mesh.neural.encodings import FrequencyEncoding, GridEncoding
-from capture2mesh.neural.relu_mlp import relu_mlp_with_slope
+from capture2mesh.neural.relu_mlp import relu_mlp, relu_mlp_with_slope
 
 
 def mlp(inputs: int, hidden: int, layers: int, outputs: int, activation: str = "softplus") -> nn.Sequential:
@@ -48,7 +48,7 @@ class SDFField(nn.Module):
             encoded = torch.cat([x, self.encoding(((x + 1) / 2).clamp(0, 1 - 1e-6))], dim=-1)
         else:
             encoded = self.encoding(x)
-        out = self.net(encoded)
+        out = relu_mlp(self.net, encoded)  # compiled where it can be: coarse samples, mesh extraction
         sdf = out[:, 0] + x.norm(dim=-1) - self.config.init_radius
         return sdf, out[:, 1:]
 

@@ -10,7 +10,7 @@ import torch
 
 from capture2mesh.neural.config import HiNeusConfig
 from capture2mesh.neural.fields import SDFField
-from capture2mesh.neural.native import grid as native_grid
+from capture2mesh.neural.native import library as native
 
 
 @dataclass
@@ -52,7 +52,7 @@ class GridBuffer:
         """One batch of rays: points rays × samples × 3, sorted along each ray; weights, sdf rays × samples."""
         samples_per_ray = points.shape[-2]
         points, weights, sdf = points.reshape(-1, 3), weights.reshape(-1), sdf.reshape(-1)
-        kernel = native_grid.load() if points.device.type == "cpu" else None
+        kernel = native.load() if points.device.type == "cpu" else None
         if kernel is not None:  # one pass in C, 0.16 ms; the PyTorch path below took 0.5–1.5 ms per step
             kernel.buffer_record(*(t.float().contiguous() for t in (points, weights, sdf)), samples_per_ray,
                                  self.resolution, self.weight_sum, self.sdf_sum, self.hits, self.ray_hits)

@@ -10,12 +10,17 @@ gradient is linear in the weights once the activation masks are known:
 (m_k = [pre-activation of layer k > 0], w_o,0 the output layer's first row). This node computes
 out and ∂out₀/∂z forward, and in backward the weights' gradients of both directly: one product per
 factor, the masks applied with ReLU's own backward. Same values as autograd (tests compare them).
+
+On the CPU a one-hidden-layer network (the ngp backbone's SDF network) runs in the compiled
+native/mlp.c instead, point by point with nothing of the hidden width stored.
 """
 
 from __future__ import annotations
 
 import torch
 from torch import nn
+
+from capture2mesh.neural.native import library as native
 
 _relu_backward = torch.ops.aten.threshold_backward  # g ⊙ [h > 0], one vectorised pass
 
@@ -64,7 +69,57 @@ class ReluMLPWithSlope(torch.autograd.Function):
         return (grad_h, *[g for pair in zip(grad_w, grad_b) for g in pair])
 
 
+class NativeReluMLPWithSlope(torch.autograd.Function):
+    """ReluMLPWithSlope for one hidden layer, (z, W_1, b_1, W_o, b_o) → (out, ∂out₀/∂z), in mlp.c."""
+
+    @staticmethod
+    def forward(ctx, z: torch.Tensor, w1: torch.Tensor, b1: torch.Tensor, w2: torch.Tensor, b2: torch.Tensor,
+                kernels: native.Kernels) -> tuple[torch.Tensor, torch.Tensor]:
+        z, w1, b1, w2, b2 = (t.detach().contiguous() for t in (z, w1, b1, w2, b2))
+        out, slope = kernels.relu_mlp_forward(z, w1, b1, w2, b2, with_slope=True)
+        ctx.save_for_backward(z, w1, b1, w2)
+        ctx.kernels = kernels
+        return out, slope
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_out: torch.Tensor, grad_slope: torch.Tensor):
+        z, w1, b1, w2 = ctx.saved_tensors
+        grads = ctx.kernels.relu_mlp_backward(z, w1, b1, w2, grad_out.contiguous(), grad_slope.contiguous(),
+                                              with_input=ctx.needs_input_grad[0])
+        return (*grads, None)
+
+
+def _linears(net: nn.Sequential) -> list[nn.Linear]:
+    return [module for module in net if isinstance(module, nn.Linear)]
+
+
+def _native_kernels(net: nn.Sequential, z: torch.Tensor) -> native.Kernels | None:
+    """mlp.c's kernels where they take this network and input: Linear, ReLU, Linear on CPU float32."""
+    if z.device.type != "cpu" or z.dtype != torch.float32 or len(net) != 3 or not isinstance(net[1], nn.ReLU):
+        return None
+    kernels = native.load()
+    first, last = net[0], net[2]
+    if kernels is None or not kernels.takes_mlp(first.in_features, first.out_features, last.out_features):
+        return None
+    return kernels if first.weight.dtype == last.weight.dtype == torch.float32 else None
+
+
 def relu_mlp_with_slope(net: nn.Sequential, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """`net` (Linear, ReLU, …, Linear, as fields.mlp builds it) at z, and ∂net(z)₀/∂z."""
-    linears = [module for module in net if isinstance(module, nn.Linear)]
-    return ReluMLPWithSlope.apply(z, *[p for linear in linears for p in (linear.weight, linear.bias)])
+    parameters = [p for linear in _linears(net) for p in (linear.weight, linear.bias)]
+    kernels = _native_kernels(net, z)
+    if kernels is not None:
+        return NativeReluMLPWithSlope.apply(z, *parameters, kernels)
+    return ReluMLPWithSlope.apply(z, *parameters)
+
+
+def relu_mlp(net: nn.Sequential, z: torch.Tensor) -> torch.Tensor:
+    """`net` at z; in mlp.c where it takes the network and no gradient is wanted (the coarse
+    samples that place the fine ones, mesh extraction), else as the module runs."""
+    kernels = _native_kernels(net, z) if not torch.is_grad_enabled() else None
+    if kernels is None:
+        return net(z)
+    first, last = net[0], net[2]
+    return kernels.relu_mlp_forward(z.contiguous(), first.weight.detach().contiguous(), first.bias.detach(),
+                                    last.weight.detach().contiguous(), last.bias.detach(), with_slope=False)[0]

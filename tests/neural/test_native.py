@@ -6,7 +6,7 @@ import torch
 from capture2mesh.neural.config import FieldConfig, GridConfig
 from capture2mesh.neural.encodings import GridEncoding
 from capture2mesh.neural.fields import SDFField
-from capture2mesh.neural.native import grid as native_grid
+from capture2mesh.neural.native import library as native
 
 
 def _encoding() -> GridEncoding:
@@ -19,15 +19,15 @@ def _encoding() -> GridEncoding:
 
 
 def test_compiled_kernel_matches_the_pytorch_path_forward_and_backward():
-    assert native_grid.load() is not None, native_grid.load_error()
+    assert native.load() is not None, native.load_error()
     encoding = _encoding()
     x = torch.rand(20000, 3)
     upstream = torch.randn(len(x), encoding.output_dim)
     (encoding.torch_forward(x) * upstream).sum().backward()
     reference_grad, encoding.table.grad = encoding.table.grad.clone(), None
-    native = encoding(x)
-    torch.testing.assert_close(native, encoding.torch_forward(x).detach(), atol=1e-5, rtol=1e-5)
-    (native * upstream).sum().backward()
+    compiled = encoding(x)
+    torch.testing.assert_close(compiled, encoding.torch_forward(x).detach(), atol=1e-5, rtol=1e-5)
+    (compiled * upstream).sum().backward()
     torch.testing.assert_close(encoding.table.grad, reference_grad, atol=1e-4, rtol=1e-4)
 
 
@@ -39,10 +39,10 @@ def test_positions_that_need_gradients_take_the_pytorch_path():
 
 
 def test_without_a_compiler_the_encoding_falls_back_with_a_reason(monkeypatch, tmp_path):
-    monkeypatch.setattr(native_grid, "_loaded", {})
+    monkeypatch.setattr(native, "_loaded", {})
     monkeypatch.setenv("CAPTURE2MESH_CACHE", str(tmp_path))
     monkeypatch.setenv("CC", "/nonexistent/cc")
-    assert native_grid.load() is None and "no C compiler" in native_grid.load_error()
+    assert native.load() is None and "no C compiler" in native.load_error()
     encoding = _encoding()
     x = torch.rand(500, 3)
     torch.testing.assert_close(encoding(x), encoding.torch_forward(x))

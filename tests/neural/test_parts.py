@@ -77,10 +77,10 @@ def test_sharp_sdf_puts_all_weight_at_the_surface_crossing():
 
 @pytest.mark.parametrize("native", [True, False])
 def test_buffer_averages_weights_per_ray_or_per_sample(native, monkeypatch):
-    from capture2mesh.neural.native import grid as native_grid
+    from capture2mesh.neural.native import library as native
 
     if not native:
-        monkeypatch.setattr(native_grid, "load", lambda: None)
+        monkeypatch.setattr(native, "load", lambda: None)
     # two rays of four samples, sorted along each; ray 0 puts two samples in a cell ray 1 has one
     # sample in, ray 1 two in a cell of its own
     points = torch.tensor([[[0.1, 0.1, 0.1], [0.2, 0.2, 0.2], [-0.9, -0.9, -0.9], [1.5, 0.0, 0.0]],
@@ -106,15 +106,15 @@ def test_buffer_averages_weights_per_ray_or_per_sample(native, monkeypatch):
 
 
 def test_the_compiled_buffer_record_sums_as_the_pytorch_path(monkeypatch):
-    from capture2mesh.neural.native import grid as native_grid
+    from capture2mesh.neural.native import library as native
 
-    assert native_grid.load() is not None, native_grid.load_error()
+    assert native.load() is not None, native.load_error()
     generator = torch.Generator().manual_seed(0)
     points = torch.rand(512, 40, 3, generator=generator) * 2.4 - 1.2  # a fifth of them outside the cube
     weights, sdf = torch.rand(512, 40, generator=generator), torch.randn(512, 40, generator=generator)
     compiled = hi_neus.GridBuffer(16, torch.device("cpu"), "rays")
     compiled.record(points, weights, sdf)
-    monkeypatch.setattr(native_grid, "load", lambda: None)
+    monkeypatch.setattr(native, "load", lambda: None)
     reference = hi_neus.GridBuffer(16, torch.device("cpu"), "rays")
     reference.record(points, weights, sdf)
     assert 0 < compiled.hits.sum() < points.shape[0] * points.shape[1]

@@ -4,15 +4,30 @@ import pytest
 import torch
 
 from capture2mesh.neural.fields import mlp
-from capture2mesh.neural.relu_mlp import relu_mlp_with_slope
+from capture2mesh.neural.native import library as native
+from capture2mesh.neural.relu_mlp import relu_mlp, relu_mlp_with_slope
 
 
-@pytest.mark.parametrize("layers", [1, 3])
-def test_the_single_node_gives_autograds_outputs_slope_and_second_order_gradients(layers):
+def _node_name(tensor: torch.Tensor) -> str:
+    return type(tensor.grad_fn).__name__
+
+
+@pytest.mark.parametrize("inputs, hidden, layers, outputs, compiled", [
+    (7, 16, 1, 5, True),     # mlp.c, its general shapes
+    (19, 64, 1, 16, True),   # mlp.c, the specialised preview SDF network
+    (7, 16, 1, 5, False),    # the PyTorch node (no compiler)
+    (7, 16, 3, 5, False),    # the PyTorch node (three hidden layers: mlp.c takes one)
+])
+def test_the_single_node_gives_autograds_outputs_slope_and_second_order_gradients(
+        inputs, hidden, layers, outputs, compiled, monkeypatch):
+    if compiled:
+        assert native.load() is not None, native.load_error()
+    elif layers == 1:
+        monkeypatch.setattr(native, "load", lambda: None)
     torch.manual_seed(0)
-    net = mlp(7, 16, layers, 5, "relu")
-    z = torch.randn(500, 7)
-    upstream_out, upstream_slope = torch.randn(500, 5), torch.randn(500, 7)
+    net = mlp(inputs, hidden, layers, outputs, "relu")
+    z = torch.randn(1001, inputs)  # not a multiple of mlp.c's blocks of 8 points
+    upstream_out, upstream_slope = torch.randn(len(z), outputs), torch.randn(len(z), inputs)
 
     reference_input = z.clone().requires_grad_(True)
     reference_out = net(reference_input)
@@ -22,6 +37,7 @@ def test_the_single_node_gives_autograds_outputs_slope_and_second_order_gradient
 
     fused_input = z.clone().requires_grad_(True)
     out, slope = relu_mlp_with_slope(net, fused_input)
+    assert _node_name(out) == ("NativeReluMLPWithSlopeBackward" if compiled else "ReluMLPWithSlopeBackward")
     fused = torch.autograd.grad((out * upstream_out).sum() + (slope * upstream_slope).sum(),
                                 [fused_input, *net.parameters()])
 
@@ -29,3 +45,31 @@ def test_the_single_node_gives_autograds_outputs_slope_and_second_order_gradient
     torch.testing.assert_close(slope, reference_slope)
     for mine, theirs in zip(fused, reference):  # the input's gradient, then every weight and bias
         torch.testing.assert_close(mine, theirs, atol=1e-5, rtol=1e-4)
+
+
+def test_the_compiled_node_repeats_itself_to_the_bit_and_skips_an_unwanted_input_gradient():
+    assert native.load() is not None, native.load_error()
+    torch.manual_seed(1)
+    net = mlp(19, 64, 1, 16, "relu")
+    z = torch.randn(4099, 19)  # no gradient wanted in z: the weights' gradients only
+    runs = []
+    for _ in range(2):
+        out, slope = relu_mlp_with_slope(net, z)
+        runs.append(torch.autograd.grad(out.square().sum() + slope.square().sum(), list(net.parameters())))
+    for first, second in zip(*runs):
+        assert torch.equal(first, second)
+    assert all(g.abs().sum() > 0 for g in runs[0])
+
+
+def test_the_compiled_forward_without_gradients_equals_the_module():
+    assert native.load() is not None, native.load_error()
+    torch.manual_seed(2)
+    net = mlp(19, 64, 1, 16, "relu")
+    z = torch.randn(3000, 19)
+    with torch.no_grad():
+        torch.testing.assert_close(relu_mlp(net, z), net(z))
+    with_grad = relu_mlp(net, z)  # gradients wanted: the module itself runs, differentiable
+    assert with_grad.requires_grad and _node_name(with_grad) == "AddmmBackward0"
+    softplus = mlp(19, 64, 1, 16, "softplus")
+    with torch.no_grad():
+        torch.testing.assert_close(relu_mlp(softplus, z), softplus(z))  # not a ReLU network: the module

@@ -1,0 +1,182 @@
+"""The compiled C kernels (grid.c, mlp.c): built once per machine with the system's C compiler into
+~/.cache/capture2mesh (or $CAPTURE2MESH_CACHE), loaded with ctypes. Where no compiler is at hand,
+`load()` returns None and every caller takes its PyTorch path (same results, slower)."""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import threading
+from pathlib import Path
+
+import torch
+
+SOURCES = (Path(__file__).with_name("grid.c"), Path(__file__).with_name("mlp.c"))
+FLAGS = ("-O3", "-fPIC", "-shared", "-fopenmp", "-std=gnu99")
+TUNED = ("-march=native",)
+"""Tried first: the kernels ran 10–20 % faster here with the CPU's own vector units. The library is cached
+under this CPU's identity, so a cache shared with another CPU never loads it there."""
+_lock = threading.Lock()
+_loaded: dict[str, object] = {}
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("CAPTURE2MESH_CACHE") or Path.home() / ".cache" / "capture2mesh"
+    return Path(root) / "native"
+
+
+def _cpu_identity() -> bytes:
+    """What -march=native compiles for: the CPU's model and feature flags (Linux), else its name."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        return "".join(sorted({l for l in lines if l.startswith(("model name", "flags"))})).encode()
+    except OSError:
+        return platform.processor().encode()
+
+
+def _compile(library: Path) -> None:
+    wanted = os.environ.get("CC")
+    compiler = shutil.which(wanted) if wanted else (shutil.which("cc") or shutil.which("gcc"))
+    if compiler is None:
+        raise OSError(f"no C compiler found ({wanted or 'cc, gcc'})")
+    library.parent.mkdir(parents=True, exist_ok=True)
+    sources = [str(source) for source in SOURCES]
+    with tempfile.TemporaryDirectory(dir=library.parent) as scratch:
+        built = Path(scratch) / library.name
+        try:
+            subprocess.run([compiler, *FLAGS, *TUNED, *sources, "-o", str(built), "-lm"], check=True,
+                           capture_output=True, text=True, timeout=120)
+        except subprocess.CalledProcessError:  # a compiler that does not know -march=native
+            subprocess.run([compiler, *FLAGS, *sources, "-o", str(built), "-lm"], check=True,
+                           capture_output=True, text=True, timeout=120)
+        os.replace(built, library)  # atomic: concurrent builders never load a half-written file
+
+
+def load() -> "Kernels | None":
+    """The compiled kernels, or None (and the reason in `load_error()`) if they cannot be built."""
+    with _lock:
+        if "kernels" in _loaded or "error" in _loaded:
+            return _loaded.get("kernels")  # type: ignore[return-value]
+        digest = hashlib.sha256(b"".join(source.read_bytes() for source in SOURCES)
+                                + " ".join(FLAGS + TUNED).encode() + platform.machine().encode() + _cpu_identity())
+        library = _cache_dir() / f"kernels-{digest.hexdigest()[:16]}.so"
+        try:
+            if not library.exists():
+                _compile(library)
+            _loaded["kernels"] = Kernels(ctypes.CDLL(str(library)))
+        except (OSError, subprocess.SubprocessError) as error:
+            _loaded["error"] = f"{type(error).__name__}: {getattr(error, 'stderr', '') or error}"
+        return _loaded.get("kernels")  # type: ignore[return-value]
+
+
+def load_error() -> str | None:
+    return _loaded.get("error")  # type: ignore[return-value]
+
+
+def _pointer(tensor: torch.Tensor | None) -> ctypes.c_void_p:
+    return ctypes.c_void_p(tensor.data_ptr() if tensor is not None else None)
+
+
+class Kernels:
+    """Thin typed wrappers of the library's functions: every tensor CPU float32 and contiguous."""
+
+    def __init__(self, library: ctypes.CDLL):
+        self._library = library
+        pointer, size, count = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
+        layout = [pointer, size, pointer, count, count, pointer, pointer, pointer, pointer]  # x, n, table, F, L, levels
+        mlp = [pointer, size, count, count, count, pointer, pointer, pointer]  # z, n, I, H, O, W1, b1, W2
+        signatures = {
+            "grid_forward": (layout + [pointer, count], None),
+            "grid_backward": (layout + [pointer, count], None),
+            "grid_input_gradient": (layout + [pointer, pointer, count], None),
+            "grid_input_gradient_backward": (layout + [pointer, pointer, pointer, pointer, count], None),
+            "grid_buffer_record": ([pointer, pointer, pointer, size, size, count, pointer, pointer, pointer, pointer],
+                                   None),
+            "relu_mlp_forward": (mlp + [pointer, pointer, pointer, count], count),
+            "relu_mlp_backward": (mlp + [pointer] * 7 + [count], count),
+        }
+        for name, (arguments, result) in signatures.items():
+            getattr(library, name).argtypes = arguments
+            getattr(library, name).restype = result
+
+    # The grid encoding (grid.c; native/grid.py gives the meaning)
+    @staticmethod
+    def _grid_layout(meta) -> tuple:
+        return (meta.features, meta.levels, _pointer(meta.resolution), _pointer(meta.offset),
+                _pointer(meta.size), _pointer(meta.dense))
+
+    def grid_forward(self, x: torch.Tensor, table: torch.Tensor, meta) -> torch.Tensor:
+        """The encoding, N × L·F."""
+        out = torch.empty((len(x), meta.levels * meta.features), dtype=torch.float32)
+        self._library.grid_forward(_pointer(x), len(x), _pointer(table), *self._grid_layout(meta), _pointer(out),
+                                   torch.get_num_threads())
+        return out
+
+    def grid_backward(self, x: torch.Tensor, grad_out: torch.Tensor, meta, rows: int) -> torch.Tensor:
+        """The table's gradient, given the gradient of the encoding."""
+        grad_table = torch.zeros(rows, meta.features, dtype=torch.float32)
+        self._library.grid_backward(_pointer(x), len(x), _pointer(grad_out), *self._grid_layout(meta),
+                                    _pointer(grad_table), torch.get_num_threads())
+        return grad_table
+
+    def grid_input_gradient(self, x: torch.Tensor, table: torch.Tensor, meta, s: torch.Tensor) -> torch.Tensor:
+        """Jᵀ s (N × 3), J the encoding's Jacobian in x."""
+        out = torch.empty((len(x), 3), dtype=torch.float32)
+        self._library.grid_input_gradient(_pointer(x), len(x), _pointer(table), *self._grid_layout(meta),
+                                          _pointer(s), _pointer(out), torch.get_num_threads())
+        return out
+
+    def grid_input_gradient_backward(self, x: torch.Tensor, table: torch.Tensor, meta, s: torch.Tensor,
+                                     grad: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Gradients of Σ grad · Jᵀ s in the table and in s (= J grad)."""
+        grad_table, grad_s = torch.zeros_like(table), torch.empty_like(s)
+        self._library.grid_input_gradient_backward(
+            _pointer(x), len(x), _pointer(table), *self._grid_layout(meta), _pointer(s), _pointer(grad),
+            _pointer(grad_s), _pointer(grad_table), torch.get_num_threads())
+        return grad_table, grad_s
+
+    def buffer_record(self, points: torch.Tensor, weights: torch.Tensor, sdf: torch.Tensor, samples_per_ray: int,
+                      resolution: int, weight_sum: torch.Tensor, sdf_sum: torch.Tensor, hits: torch.Tensor,
+                      ray_hits: torch.Tensor) -> None:
+        """Adds each sample's weight, SDF and one hit to its cell's sums, and each ray one ray hit
+        per cell it has samples in (hi_neus.GridBuffer.record): points N × 3 ray by ray, weights
+        and sdf N, the sums R³."""
+        self._library.grid_buffer_record(_pointer(points), _pointer(weights), _pointer(sdf), len(points),
+                                         samples_per_ray, resolution, _pointer(weight_sum), _pointer(sdf_sum),
+                                         _pointer(hits), _pointer(ray_hits))
+
+    # The fused ReLU MLP (mlp.c; relu_mlp.py gives the math)
+    def relu_mlp_forward(self, z: torch.Tensor, w1: torch.Tensor, b1: torch.Tensor, w2: torch.Tensor,
+                         b2: torch.Tensor, with_slope: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """out = W2 relu(W1 z + b1) + b2 (N × O) and, if asked, ∂out₀/∂z (N × I)."""
+        out = torch.empty((len(z), len(w2)), dtype=torch.float32)
+        slope = torch.empty_like(z) if with_slope else None
+        done = self._library.relu_mlp_forward(_pointer(z), len(z), z.shape[1], len(w1), len(w2), _pointer(w1),
+                                              _pointer(b1), _pointer(w2), _pointer(b2), _pointer(out),
+                                              _pointer(slope), torch.get_num_threads())
+        if not done:
+            raise MemoryError("relu_mlp_forward: no memory for the weights' layout")
+        return out, slope
+
+    def relu_mlp_backward(self, z: torch.Tensor, w1: torch.Tensor, b1: torch.Tensor, w2: torch.Tensor,
+                          grad_out: torch.Tensor, grad_slope: torch.Tensor | None, with_input: bool) -> tuple:
+        """(∂/∂z or None, ∂/∂W1, ∂/∂b1, ∂/∂W2, ∂/∂b2) of Σ grad_out · out + Σ grad_slope · slope."""
+        grad_z = torch.empty_like(z) if with_input else None
+        grads = [torch.empty_like(w1), torch.empty_like(b1), torch.empty_like(w2), torch.empty(len(w2))]
+        done = self._library.relu_mlp_backward(
+            _pointer(z), len(z), z.shape[1], len(w1), len(w2), _pointer(w1), _pointer(b1), _pointer(w2),
+            _pointer(grad_out), _pointer(grad_slope), _pointer(grad_z), *map(_pointer, grads),
+            torch.get_num_threads())
+        if not done:
+            raise MemoryError("relu_mlp_backward: no memory for the per-thread sums")
+        return (grad_z, *grads)
+
+    @staticmethod
+    def takes_mlp(inputs: int, hidden: int, outputs: int) -> bool:
+        """Whether mlp.c takes this shape (hidden a multiple of 8 up to 256; inputs, outputs ≤ 64)."""
+        return hidden % 8 == 0 and 0 < hidden <= 256 and 0 < inputs <= 64 and 0 < outputs <= 64
