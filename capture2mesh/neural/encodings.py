@@ -51,13 +51,19 @@ class GridEncoding(nn.Module):
         return (self.config.native and x.device.type == "cpu" and not x.requires_grad and x.dtype == torch.float32
                 and native.load() is not None)
 
-    def native_input_gradient(self, x: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
-        """Jᵀ s (N × 3) for the encoding's exact Jacobian J in x, from the compiled kernel (see
-        `serves_natively`; autograd gives it elsewhere): differentiable in the table and in s
-        (N × levels·features)."""
+    def with_jacobian(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The encoding (N × levels·features) and its exact Jacobian in x (N × levels·features × 3),
+        from the compiled kernel (see `serves_natively`; autograd gives it elsewhere), both
+        differentiable in the table."""
+        encoded, jacobian = native_grid.GridWithJacobian.apply(x, self.table, native.load(), self._native_meta())
         if self.active_levels < self.config.levels:
-            s = s * self._active_mask(s.device).to(s.dtype)
-        return native_grid.GridInputGradient.apply(x, self.table, s, native.load(), self._native_meta())
+            mask = self._active_mask(x.device).to(encoded.dtype)
+            encoded, jacobian = encoded * mask, jacobian * mask[:, None]
+        return encoded, jacobian
+
+    def jacobian_transpose(self, jacobian: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+        """Jᵀ s per point (N × 3) for `with_jacobian`'s J: differentiable in both."""
+        return native_grid.JacobianTransposeProduct.apply(jacobian, s, native.load())
 
     def _active_mask(self, device: torch.device) -> torch.Tensor:
         return (torch.arange(self.config.levels, device=device) < self.active_levels).repeat_interleave(

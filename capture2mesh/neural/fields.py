@@ -75,8 +75,8 @@ class SDFField(nn.Module):
         return sdf, feature, gradient, None
 
     def _analytic_native(self, x: torch.Tensor, create_graph: bool):
-        """Exact ∇f with the grid's share from the compiled kernel, by the chain rule:
-        ∇f = ∂MLP/∂x + ½ J_gridᵀ ∂MLP/∂encoding (grid coordinates are (x + 1)/2) + x/|x|.
+        """Exact ∇f with the grid's Jacobian J from the compiled kernel, by the chain rule:
+        ∇f = ∂MLP/∂x + ½ Jᵀ ∂MLP/∂encoding (grid coordinates are (x + 1)/2) + x/|x|.
         The eikonal term differentiates the MLP's input gradient once more: for ReLU inside
         relu_mlp's single node, else by autograd's double backward. None where the kernel cannot
         serve."""
@@ -84,7 +84,8 @@ class SDFField(nn.Module):
         if not self.encoding.serves_natively(grid_x):
             return None
         with torch.enable_grad():
-            net_input = torch.cat([x, self.encoding(grid_x)], dim=-1)
+            encoded, jacobian = self.encoding.with_jacobian(grid_x)
+            net_input = torch.cat([x, encoded], dim=-1)
             if self.config.activation == "relu":  # ∂MLP/∂input and its backward in one node, no double backward
                 out, slope = relu_mlp_with_slope(self.net, net_input)
             else:
@@ -92,7 +93,7 @@ class SDFField(nn.Module):
                     net_input.requires_grad_(True)
                 out = self.net(net_input)
                 slope = torch.autograd.grad(out[:, 0].sum(), net_input, create_graph=create_graph)[0]
-            grid_share = self.encoding.native_input_gradient(grid_x, slope[:, 3:])
+            grid_share = self.encoding.jacobian_transpose(jacobian, slope[:, 3:])
         radial = x / x.norm(dim=-1, keepdim=True).clamp_min(1e-12)
         gradient = slope[:, :3] + 0.5 * grid_share + radial
         sdf, feature = out[:, 0] + x.norm(dim=-1) - self.config.init_radius, out[:, 1:]

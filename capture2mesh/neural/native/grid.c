@@ -132,69 +132,76 @@ void grid_backward(const float *x, int64_t n, const float *grad_out, int feature
     }
 }
 
-/* ∂/∂x of Σ_j s[i, j] out[i, j]: the encoding's Jacobian, transposed, applied to s (N × L·F),
- * written as grad_x[i·3 + d]. For analytic ∇f, s is ∂MLP/∂encoding. The Jacobian itself (L·F × 3
- * per point) is never stored: each corner adds its weight's slope times its row's dot with s.
- * Level-major as grid_forward; a static schedule gives each thread the same points at every
- * level, so a thread only ever adds to its own points' grad_x. */
-void grid_input_gradient(const float *x, int64_t n, const float *table, int features, int levels,
-                         const int32_t *resolution, const int64_t *offset, const int64_t *size,
-                         const uint8_t *dense, const float *s, float *grad_x, int threads) {
+/* The encoding (as grid_forward) and its Jacobian in x, for analytic ∇f: jac[(i·L·F + l·F + f)·3 + d]
+ * = ∂out[i, l·F + f]/∂x_d per unit of x in [0, 1), the trilinear gradient of feature f's corner
+ * values. One pass computes both from the same corners, level-major as grid_forward. */
+void grid_forward_jacobian(const float *x, int64_t n, const float *table, int features, int levels,
+                           const int32_t *resolution, const int64_t *offset, const int64_t *size,
+                           const uint8_t *dense, float *out, float *jac, int threads) {
 #pragma omp parallel num_threads(threads)
     for (int l = 0; l < levels; l++) {
         Corners c;
 #pragma omp for schedule(static) nowait
         for (int64_t i = 0; i < n; i++) {
-            const float *sl = s + (i * levels + l) * features;
-            float dot[8], g[3];
+            float *o = out + (i * levels + l) * features, *j = jac + (i * levels + l) * features * 3;
             corners_of(x + 3 * i, resolution[l], size[l], offset[l], dense[l], &c);
-            for (int k = 0; k < 8; k++) {
-                const float *row = table + c.index[k] * features;
-                dot[k] = 0.0f;
-                for (int f = 0; f < features; f++) dot[k] += sl[f] * row[f];
+            for (int f = 0; f < features; f++) {
+                float v[8], sum = 0.0f;
+                for (int k = 0; k < 8; k++) {
+                    v[k] = table[c.index[k] * features + f];
+                    sum += c.weight[k] * v[k];
+                }
+                o[f] = sum;
+                trilinear_gradient(v, c.frac, (float)resolution[l], j + 3 * f);
             }
-            trilinear_gradient(dot, c.frac, (float)resolution[l], g);
-            for (int d = 0; d < 3; d++) grad_x[3 * i + d] = l ? grad_x[3 * i + d] + g[d] : g[d];
         }
     }
 }
 
-/* Backward of grid_input_gradient for an upstream g (N × 3): grad_s = J g (N × L·F, every entry
- * written) and the table's gradient Σ_k (slope_k · g) s per corner row (shared, split by level as
- * in grid_backward). */
-void grid_input_gradient_backward(const float *x, int64_t n, const float *table, int features, int levels,
-                                  const int32_t *resolution, const int64_t *offset, const int64_t *size,
-                                  const uint8_t *dense, const float *s, const float *g, float *grad_s,
-                                  float *grad_table, int threads) {
+/* Backward of grid_forward_jacobian: both outputs are linear in the table, so corner row k of
+ * feature f gets w_k · grad_out[f] + ∇w_k · grad_jac[f] (grad_table zeroed, shared, split by level
+ * as in grid_backward). */
+void grid_backward_jacobian(const float *x, int64_t n, const float *grad_out, const float *grad_jac, int features,
+                            int levels, const int32_t *resolution, const int64_t *offset, const int64_t *size,
+                            const uint8_t *dense, float *grad_table, int threads) {
 #pragma omp parallel for schedule(dynamic, 1) num_threads(threads)
     for (int l = 0; l < levels; l++) {
         Corners c;
         float along[8];
         for (int64_t i = 0; i < n; i++) {
-            const float *gi = g + 3 * i, *sl = s + (i * levels + l) * features;
-            float *gs = grad_s + (i * levels + l) * features;
+            const float *g = grad_out + (i * levels + l) * features, *gj = grad_jac + (i * levels + l) * features * 3;
             corners_of(x + 3 * i, resolution[l], size[l], offset[l], dense[l], &c);
-            weight_slopes_along(&c, resolution[l], gi, along);
-            if (features == 2) { /* the default: both features in registers */
-                float s0 = sl[0], s1 = sl[1], a0 = 0.0f, a1 = 0.0f;
-                for (int k = 0; k < 8; k++) {
-                    const float *row = table + c.index[k] * 2;
-                    float *grad_row = grad_table + c.index[k] * 2;
-                    a0 += along[k] * row[0], a1 += along[k] * row[1];
-                    grad_row[0] += along[k] * s0, grad_row[1] += along[k] * s1;
-                }
-                gs[0] = a0, gs[1] = a1;
-                continue;
+            for (int f = 0; f < features; f++) {
+                weight_slopes_along(&c, resolution[l], gj + 3 * f, along);
+                for (int k = 0; k < 8; k++) grad_table[c.index[k] * features + f] += c.weight[k] * g[f] + along[k];
             }
-            memset(gs, 0, sizeof(float) * features);
-            for (int k = 0; k < 8; k++) {
-                const float *row = table + c.index[k] * features;
-                float *grad_row = grad_table + c.index[k] * features;
-                for (int f = 0; f < features; f++) {
-                    gs[f] += along[k] * row[f];
-                    grad_row[f] += along[k] * sl[f];
-                }
-            }
+        }
+    }
+}
+
+/* Jᵀ s per point for the Jacobians of grid_forward_jacobian (N × W × 3, W = L·F): out[i, d] =
+ * Σ_w jac[i, w, d] s[i, w], s's rows `stride` floats apart (a view of the MLP's slope). */
+void jacobian_apply(const float *jac, const float *s, int64_t stride, int64_t n, int width, float *out, int threads) {
+#pragma omp parallel for schedule(static) num_threads(threads)
+    for (int64_t i = 0; i < n; i++) {
+        const float *j = jac + i * width * 3, *si = s + i * stride;
+        float o[3] = {0.0f, 0.0f, 0.0f};
+        for (int w = 0; w < width; w++)
+            for (int d = 0; d < 3; d++) o[d] += j[3 * w + d] * si[w];
+        for (int d = 0; d < 3; d++) out[3 * i + d] = o[d];
+    }
+}
+
+/* Backward of jacobian_apply for an upstream g (N × 3): grad_jac = g ⊗ s, grad_s = J g (N × W). */
+void jacobian_apply_backward(const float *jac, const float *s, int64_t stride, const float *g, int64_t n, int width,
+                             float *grad_jac, float *grad_s, int threads) {
+#pragma omp parallel for schedule(static) num_threads(threads)
+    for (int64_t i = 0; i < n; i++) {
+        const float *j = jac + i * width * 3, *si = s + i * stride, *gi = g + 3 * i;
+        float *gj = grad_jac + i * width * 3, *gs = grad_s + i * width;
+        for (int w = 0; w < width; w++) {
+            gs[w] = j[3 * w] * gi[0] + j[3 * w + 1] * gi[1] + j[3 * w + 2] * gi[2];
+            for (int d = 0; d < 3; d++) gj[3 * w + d] = gi[d] * si[w];
         }
     }
 }

@@ -1,6 +1,6 @@
 """The CPU grid-encoding kernels (grid.c, built and loaded by native/library.py) as autograd
-functions: the encoding, whose backward gives the table's gradient, and the encoding's Jacobian
-applied to a vector (the grid's share of ∇f)."""
+functions: the encoding, whose backward gives the table's gradient, and the encoding with its
+Jacobian in x (for the grid's share of ∇f)."""
 
 from __future__ import annotations
 
@@ -37,21 +37,44 @@ class GridFunction(torch.autograd.Function):
         return None, ctx.kernel.grid_backward(x, grad_out.contiguous().float(), ctx.meta, ctx.rows), None, None
 
 
-class GridInputGradient(torch.autograd.Function):
-    """Jᵀ s for the encoding's Jacobian J in x (N × 3): differentiable in the table and in s, not
-    in x. With s = ∂MLP/∂encoding this is the grid's share of ∇f, without storing J."""
+class GridWithJacobian(torch.autograd.Function):
+    """(encoding(x; table), its Jacobian J in x: N × L·F × 3), both linear in the table and
+    differentiable in it, not in x. With s = ∂MLP/∂encoding, Jᵀ s is the grid's share of ∇f; one
+    backward pass then gives the table the gradients of both outputs."""
 
     @staticmethod
-    def forward(ctx, x: torch.Tensor, table: torch.Tensor, s: torch.Tensor, kernel: Kernels,
-                meta: GridMeta) -> torch.Tensor:
-        x, table, s = x.detach().contiguous().float(), table.detach().contiguous(), s.detach().contiguous().float()
-        ctx.save_for_backward(x, table, s)
-        ctx.kernel, ctx.meta = kernel, meta
-        return kernel.grid_input_gradient(x, table, meta, s)
+    def forward(ctx, x: torch.Tensor, table: torch.Tensor, kernel: Kernels,
+                meta: GridMeta) -> tuple[torch.Tensor, torch.Tensor]:
+        x, table = x.detach().contiguous().float(), table.detach().contiguous()
+        ctx.save_for_backward(x)
+        ctx.kernel, ctx.meta, ctx.rows = kernel, meta, len(table)
+        return kernel.grid_forward_jacobian(x, table, meta)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_out: torch.Tensor, grad_jacobian: torch.Tensor):
+        (x,) = ctx.saved_tensors
+        grad_table = ctx.kernel.grid_backward_jacobian(x, grad_out.contiguous().float(),
+                                                       grad_jacobian.contiguous().float(), ctx.meta, ctx.rows)
+        return None, grad_table, None, None
+
+
+class JacobianTransposeProduct(torch.autograd.Function):
+    """Jᵀ s per point (N × 3) for GridWithJacobian's J (N × W × 3) and s (N × W, rows may be a view
+    of wider ones): one pass each way, where broadcasting ops made four tensors of J's size."""
+
+    @staticmethod
+    def forward(ctx, jacobian: torch.Tensor, s: torch.Tensor, kernel: Kernels) -> torch.Tensor:
+        jacobian, s = jacobian.detach().contiguous(), s.detach()
+        if s.stride(1) != 1:
+            s = s.contiguous()
+        ctx.save_for_backward(jacobian, s)
+        ctx.kernel = kernel
+        return kernel.jacobian_apply(jacobian, s)
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad: torch.Tensor):
-        x, table, s = ctx.saved_tensors
-        grad_table, grad_s = ctx.kernel.grid_input_gradient_backward(x, table, ctx.meta, s, grad.contiguous().float())
-        return None, grad_table, grad_s, None, None
+        jacobian, s = ctx.saved_tensors
+        grad_jacobian, grad_s = ctx.kernel.jacobian_apply_backward(jacobian, s, grad.contiguous().float())
+        return grad_jacobian, grad_s, None

@@ -93,8 +93,11 @@ class Kernels:
         signatures = {
             "grid_forward": (layout + [pointer, count], None),
             "grid_backward": (layout + [pointer, count], None),
-            "grid_input_gradient": (layout + [pointer, pointer, count], None),
-            "grid_input_gradient_backward": (layout + [pointer, pointer, pointer, pointer, count], None),
+            "grid_forward_jacobian": (layout + [pointer, pointer, count], None),
+            "grid_backward_jacobian": ([pointer, size, pointer, pointer, count, count, pointer, pointer, pointer,
+                                        pointer, pointer, count], None),
+            "jacobian_apply": ([pointer, pointer, size, size, count, pointer, count], None),
+            "jacobian_apply_backward": ([pointer, pointer, size, pointer, size, count, pointer, pointer, count], None),
             "grid_buffer_record": ([pointer, pointer, pointer, size, size, count, pointer, pointer, pointer, pointer],
                                    None),
             "relu_mlp_forward": (mlp + [pointer, pointer, pointer, count], count),
@@ -124,21 +127,37 @@ class Kernels:
                                     _pointer(grad_table), torch.get_num_threads())
         return grad_table
 
-    def grid_input_gradient(self, x: torch.Tensor, table: torch.Tensor, meta, s: torch.Tensor) -> torch.Tensor:
-        """Jᵀ s (N × 3), J the encoding's Jacobian in x."""
-        out = torch.empty((len(x), 3), dtype=torch.float32)
-        self._library.grid_input_gradient(_pointer(x), len(x), _pointer(table), *self._grid_layout(meta),
-                                          _pointer(s), _pointer(out), torch.get_num_threads())
+    def grid_forward_jacobian(self, x: torch.Tensor, table: torch.Tensor, meta) -> tuple[torch.Tensor, torch.Tensor]:
+        """The encoding (N × L·F) and its Jacobian in x (N × L·F × 3)."""
+        out = torch.empty((len(x), meta.levels * meta.features), dtype=torch.float32)
+        jacobian = torch.empty((len(x), meta.levels * meta.features, 3), dtype=torch.float32)
+        self._library.grid_forward_jacobian(_pointer(x), len(x), _pointer(table), *self._grid_layout(meta),
+                                            _pointer(out), _pointer(jacobian), torch.get_num_threads())
+        return out, jacobian
+
+    def grid_backward_jacobian(self, x: torch.Tensor, grad_out: torch.Tensor, grad_jacobian: torch.Tensor, meta,
+                               rows: int) -> torch.Tensor:
+        """The table's gradient, given the gradients of the encoding and of its Jacobian."""
+        grad_table = torch.zeros(rows, meta.features, dtype=torch.float32)
+        self._library.grid_backward_jacobian(_pointer(x), len(x), _pointer(grad_out), _pointer(grad_jacobian),
+                                             *self._grid_layout(meta), _pointer(grad_table), torch.get_num_threads())
+        return grad_table
+
+    def jacobian_apply(self, jacobian: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+        """Jᵀ s per point (N × 3) for Jacobians N × W × 3; s (N × W) may be a view of wider rows."""
+        out = torch.empty((len(jacobian), 3), dtype=torch.float32)
+        self._library.jacobian_apply(_pointer(jacobian), _pointer(s), s.stride(0), len(jacobian), jacobian.shape[1],
+                                     _pointer(out), torch.get_num_threads())
         return out
 
-    def grid_input_gradient_backward(self, x: torch.Tensor, table: torch.Tensor, meta, s: torch.Tensor,
-                                     grad: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Gradients of Σ grad · Jᵀ s in the table and in s (= J grad)."""
-        grad_table, grad_s = torch.zeros_like(table), torch.empty_like(s)
-        self._library.grid_input_gradient_backward(
-            _pointer(x), len(x), _pointer(table), *self._grid_layout(meta), _pointer(s), _pointer(grad),
-            _pointer(grad_s), _pointer(grad_table), torch.get_num_threads())
-        return grad_table, grad_s
+    def jacobian_apply_backward(self, jacobian: torch.Tensor, s: torch.Tensor,
+                                grad: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Gradients of Σ grad · Jᵀ s in J (grad ⊗ s) and in s (J grad)."""
+        grad_jacobian, grad_s = torch.empty_like(jacobian), torch.empty((len(s), s.shape[1]), dtype=torch.float32)
+        self._library.jacobian_apply_backward(_pointer(jacobian), _pointer(s), s.stride(0), _pointer(grad), len(jacobian),
+                                              jacobian.shape[1], _pointer(grad_jacobian), _pointer(grad_s),
+                                              torch.get_num_threads())
+        return grad_jacobian, grad_s
 
     def buffer_record(self, points: torch.Tensor, weights: torch.Tensor, sdf: torch.Tensor, samples_per_ray: int,
                       resolution: int, weight_sum: torch.Tensor, sdf_sum: torch.Tensor, hits: torch.Tensor,
