@@ -31,6 +31,34 @@ def test_compiled_kernel_matches_the_pytorch_path_forward_and_backward():
     torch.testing.assert_close(encoding.table.grad, reference_grad, atol=1e-4, rtol=1e-4)
 
 
+def test_the_compiled_jacobian_and_its_table_gradient_match_autograd():
+    assert native.load() is not None, native.load_error()
+    encoding = _encoding()
+    x = torch.rand(3000, 3)
+    up_encoded, up_jacobian = torch.randn(len(x), encoding.output_dim), torch.randn(len(x), encoding.output_dim, 3)
+    s, up_share = torch.randn(len(x), encoding.output_dim), torch.randn(len(x), 3)
+
+    reference_x = x.clone().requires_grad_(True)
+    reference = encoding.torch_forward(reference_x)
+    reference_jacobian = torch.stack([torch.autograd.grad(reference[:, w].sum(), reference_x, create_graph=True)[0]
+                                      for w in range(encoding.output_dim)], 1)  # N × W × 3
+    reference_share = (reference_jacobian * s[..., None]).sum(1)
+    loss = (reference * up_encoded).sum() + (reference_jacobian * up_jacobian).sum() + (reference_share * up_share).sum()
+    reference_grad = torch.autograd.grad(loss, encoding.table)[0]
+
+    encoded, jacobian = encoding.with_jacobian(x)
+    s_compiled = s.clone().requires_grad_(True)
+    share = encoding.jacobian_transpose(jacobian, s_compiled)
+    torch.testing.assert_close(encoded, reference.detach(), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(jacobian, reference_jacobian.detach(), atol=1e-3, rtol=1e-4)
+    torch.testing.assert_close(share, reference_share.detach(), atol=1e-3, rtol=1e-4)
+    grad_table, grad_s = torch.autograd.grad(
+        (encoded * up_encoded).sum() + (jacobian * up_jacobian).sum() + (share * up_share).sum(),
+        [encoding.table, s_compiled])
+    torch.testing.assert_close(grad_table, reference_grad, atol=1e-3, rtol=1e-4)
+    torch.testing.assert_close(grad_s, (reference_jacobian * up_share[:, None, :]).sum(-1).detach(), atol=1e-3, rtol=1e-4)
+
+
 def test_positions_that_need_gradients_take_the_pytorch_path():
     encoding = _encoding()
     x = torch.rand(100, 3, requires_grad=True)
