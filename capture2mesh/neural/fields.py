@@ -55,6 +55,18 @@ class SDFField(nn.Module):
     def sdf(self, x: torch.Tensor) -> torch.Tensor:
         return self.forward(x)[0]
 
+    def sdf_first_order(self, x: torch.Tensor) -> torch.Tensor:
+        """f(x) for a loss's first-order gradients: in the parameters at x, and in x as ∇f(x) (held
+        fixed: f + (x − x̄)·∇f has f's value and both first derivatives). Where the compiled kernels
+        serve (ngp, analytic, CPU), a point that needs a position gradient then costs two kernel
+        calls, not the PyTorch grid path's gathers and table-sized scatter."""
+        if not x.requires_grad or self.config.backbone != "ngp" or self.config.gradient != "analytic" \
+                or not self.encoding.serves_natively(x.detach()):
+            return self.sdf(x)
+        fixed = x.detach()
+        gradient = self.with_gradient(fixed, create_graph=False)[2]
+        return self.sdf(fixed) + ((x - fixed) * gradient).sum(-1)
+
     def with_gradient(self, x: torch.Tensor, create_graph: bool = True) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """SDF, feature and ∇f; `create_graph` keeps ∇f differentiable (for the eikonal term)."""
         sdf, feature, gradient, _ = self.with_derivatives(x, create_graph)

@@ -192,7 +192,7 @@ def geometric_loss(field: SDFField, queries: torch.Tensor, sdf: torch.Tensor, gr
     if keep.any():
         kept = pulled[keep]
         # eq. 9: surface points should have f = 0 (one more SDF evaluation, skipped at weight 0)
-        loss_surf = field.sdf(kept).abs().mean() if config.w_surf else pulled.new_tensor(0.0)
+        loss_surf = field.sdf_first_order(kept).abs().mean() if config.w_surf else pulled.new_tensor(0.0)
         buffered = state.sdf[index[keep]].abs()  # eq. 8: |f(x_q')| read from the buffer
         loss_global = (buffered - to_targets[keep]).abs().mean()
     else:

@@ -127,3 +127,17 @@ def test_native_analytic_gradient_equals_autograd_and_so_does_the_eikonal_backwa
         grads.append((field.encoding.table.grad.clone(), field.net[0].weight.grad.clone()))
     torch.testing.assert_close(grads[0][0], grads[1][0], atol=1e-4, rtol=1e-3)
     torch.testing.assert_close(grads[0][1], grads[1][1], atol=1e-4, rtol=1e-3)
+
+
+def test_the_first_order_sdf_gives_autograds_gradients_in_the_position_and_the_parameters():
+    field = _random_field("relu")
+    base = torch.rand(800, 3) * 1.6 - 0.8
+    weights = torch.rand(len(base))
+    results = []
+    for first_order in (True, False):
+        x = base.clone().requires_grad_(True)
+        sdf = field.sdf_first_order(x) if first_order else field.sdf(x)  # the latter: the PyTorch grid path
+        loss = (weights * sdf.abs()).sum()
+        results.append((sdf.detach(), *torch.autograd.grad(loss, [x, field.encoding.table, field.net[0].weight])))
+    for mine, theirs in zip(*results):  # f, ∂/∂x, the table's and the first layer's gradients
+        torch.testing.assert_close(mine, theirs, atol=1e-4, rtol=1e-4)
