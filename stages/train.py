@@ -20,8 +20,9 @@ class TrainParams:
         "ngp", "ngp: grid encoding + small MLPs; neus: NeuS's 8×256 MLP; neuralangelo: the grid, numerical "
                "gradients, curvature loss, levels coarse to fine.")
     gradient: Literal["analytic", "numerical"] = setting(
-        "analytic", "∇f exact by the chain rule (on the CPU the compiled grid kernel gives the grid's share; only the small "
-                    "MLP is differentiated twice) or by finite differences on 4 taps (the MLP runs on each: 1.3× slower).")
+        "analytic", "∇f exact by the chain rule (on the CPU compiled kernels give the grid's Jacobian and the ReLU SDF "
+                    "network's input gradient: nothing is differentiated twice) or by finite differences on 4 taps (the "
+                    "MLP runs on each).")
     activation: Literal["relu", "softplus"] = setting("relu", "SDF-network activation (softplus for analytic gradients).")
     color_precision: Literal["float32", "auto", "bfloat16"] = setting(
         "float32", "Hidden layers of the colour network in bfloat16 (float32 accumulation and output layer; auto: where "
