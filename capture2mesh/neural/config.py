@@ -15,7 +15,8 @@ class GridConfig:
     base_resolution: int = 16
     max_resolution: int = 512
     native: bool = True
-    """On the CPU, use the compiled kernel (native/grid.c) where no position gradient is needed."""
+    """On the CPU, use the compiled kernels (native/grid.c, and native/mlp.c for the ngp backbone's
+    SDF network); False runs the PyTorch paths (same math, slower)."""
 
 
 @dataclass(frozen=True)

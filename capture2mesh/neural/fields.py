@@ -48,7 +48,7 @@ class SDFField(nn.Module):
             encoded = torch.cat([x, self.encoding(((x + 1) / 2).clamp(0, 1 - 1e-6))], dim=-1)
         else:
             encoded = self.encoding(x)
-        out = relu_mlp(self.net, encoded)  # compiled where it can be: coarse samples, mesh extraction
+        out = relu_mlp(self.net, encoded, self.config.grid.native)  # compiled where it can be: coarse samples, extraction
         sdf = out[:, 0] + x.norm(dim=-1) - self.config.init_radius
         return sdf, out[:, 1:]
 

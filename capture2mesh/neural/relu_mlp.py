@@ -114,10 +114,10 @@ def relu_mlp_with_slope(net: nn.Sequential, z: torch.Tensor) -> tuple[torch.Tens
     return ReluMLPWithSlope.apply(z, *parameters)
 
 
-def relu_mlp(net: nn.Sequential, z: torch.Tensor) -> torch.Tensor:
-    """`net` at z; in mlp.c where it takes the network and no gradient is wanted (the coarse
-    samples that place the fine ones, mesh extraction), else as the module runs."""
-    kernels = _native_kernels(net, z) if not torch.is_grad_enabled() else None
+def relu_mlp(net: nn.Sequential, z: torch.Tensor, compiled: bool = True) -> torch.Tensor:
+    """`net` at z; in mlp.c where it takes the network, no gradient is wanted (the coarse samples
+    that place the fine ones, mesh extraction) and `compiled` allows it, else as the module runs."""
+    kernels = _native_kernels(net, z) if compiled and not torch.is_grad_enabled() else None
     if kernels is None:
         return net(z)
     first, last = net[0], net[2]

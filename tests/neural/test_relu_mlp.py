@@ -73,3 +73,16 @@ def test_the_compiled_forward_without_gradients_equals_the_module():
     softplus = mlp(19, 64, 1, 16, "softplus")
     with torch.no_grad():
         torch.testing.assert_close(relu_mlp(softplus, z), softplus(z))  # not a ReLU network: the module
+
+
+def test_the_grid_configs_native_switch_keeps_the_forward_off_the_compiled_kernels(monkeypatch):
+    from capture2mesh.neural.config import FieldConfig, GridConfig
+    from capture2mesh.neural.fields import SDFField
+
+    def refuse():
+        raise AssertionError("the compiled kernels were asked for")
+
+    monkeypatch.setattr(native, "load", refuse)
+    field = SDFField(FieldConfig(activation="relu", grid=GridConfig(levels=4, log2_table=12, native=False)))
+    with torch.no_grad():
+        assert field.sdf(torch.rand(100, 3) - 0.5).shape == (100,)

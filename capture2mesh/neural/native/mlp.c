@@ -10,8 +10,9 @@
  *   ∂/∂W1 = gp zᵀ + v gsᵀ               ∂/∂b1 = gp
  *   ∂/∂W2 = go hᵀ, and row 0 += m ⊙ W1 gs   ∂/∂b2 = go
  *
- * Why: as matrix products over all N points these are skinny (K = 16 or 19), which BLAS runs at
- * a fifth of the core's rate, and each writes an N × hidden tensor to memory. Here each point is
+ * Why: as matrix products over all N points these are skinny (K = 16 or 19): in a training step
+ * on a 2-core AMD EPYC VM BLAS ran them at 8–29 GFLOPS, against 100 for a 256³ product, and each
+ * wrote an N × hidden tensor to memory. Here each point is
  * taken whole while its hidden vector sits in registers (8-float vectors across the hidden units;
  * hidden must be a multiple of 8), nothing of width `hidden` is stored per point, and the backward
  * recomputes pre instead of reading it. Threads split the points (static schedule) and keep their
