@@ -58,8 +58,8 @@ class SDFField(nn.Module):
     def sdf_first_order(self, x: torch.Tensor) -> torch.Tensor:
         """f(x) for a loss's first-order gradients: in the parameters at x, and in x as ∇f(x) (held
         fixed: f + (x − x̄)·∇f has f's value and both first derivatives). Where the compiled kernels
-        serve (ngp, analytic, CPU), a point that needs a position gradient then costs two kernel
-        calls, not the PyTorch grid path's gathers and table-sized scatter."""
+        serve (ngp, analytic, CPU), a point that needs a position gradient then runs on them, not on
+        the PyTorch grid path's gathers and table-sized scatter."""
         if not x.requires_grad or self.config.backbone != "ngp" or self.config.gradient != "analytic" \
                 or not self.encoding.serves_natively(x.detach()):
             return self.sdf(x)

@@ -20,14 +20,22 @@ class GridMeta:
         self.levels, self.features = len(resolutions), features
 
 
+def _keep_for_backward(ctx, x: torch.Tensor, table: torch.Tensor, kernel: Kernels,
+                       meta: GridMeta) -> tuple[torch.Tensor, torch.Tensor]:
+    """x and the table as the kernels read them (contiguous float32, detached); x, the kernels,
+    the layout and the table's row count kept for the table's gradient."""
+    x, table = x.detach().contiguous().float(), table.detach().contiguous()
+    ctx.save_for_backward(x)
+    ctx.kernel, ctx.meta, ctx.rows = kernel, meta, len(table)
+    return x, table
+
+
 class GridFunction(torch.autograd.Function):
     """encoding(x; table), differentiable in the table only (x must not require grad)."""
 
     @staticmethod
     def forward(ctx, x: torch.Tensor, table: torch.Tensor, kernel: Kernels, meta: GridMeta) -> torch.Tensor:
-        x, table = x.detach().contiguous().float(), table.detach().contiguous()
-        ctx.save_for_backward(x)
-        ctx.kernel, ctx.meta, ctx.rows = kernel, meta, len(table)
+        x, table = _keep_for_backward(ctx, x, table, kernel, meta)
         return kernel.grid_forward(x, table, meta)
 
     @staticmethod
@@ -45,9 +53,7 @@ class GridWithJacobian(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x: torch.Tensor, table: torch.Tensor, kernel: Kernels,
                 meta: GridMeta) -> tuple[torch.Tensor, torch.Tensor]:
-        x, table = x.detach().contiguous().float(), table.detach().contiguous()
-        ctx.save_for_backward(x)
-        ctx.kernel, ctx.meta, ctx.rows = kernel, meta, len(table)
+        x, table = _keep_for_backward(ctx, x, table, kernel, meta)
         return kernel.grid_forward_jacobian(x, table, meta)
 
     @staticmethod
