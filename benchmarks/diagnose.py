@@ -8,8 +8,19 @@
         ground slab: the first-order change of f at the slab's top, middle and underside when the
         SDF network takes a small step down the gradient of L_geo restricted to the queries within
         1 / 1–3 / over 3 buffer cells of the surface (|f| at the query). Positive: the slab shrinks.
+    python benchmarks/diagnose.py missed-truth MESH WORK CAPTURE
+        Where a mesh in the unit frame (an extract stage's raw.ply, a cleanup stage's mesh.ply) misses
+        the GT at 1 % of the diagonal, as `grade` counts completeness: the missed GT points some camera
+        sees and those none sees, with their height above the floor (fraction of the object's height),
+        the up component of the GT normal there and their distance to the mesh; and the completeness
+        of all GT the mesh would reach if it matched every seen point.
+    python benchmarks/diagnose.py psnr-regions WORK CAPTURE TRAIN_KEY [TRAIN_KEY ...]
+        Where each model's held-out error lies (160 px, as the bench's PSNR): the object's pixels
+        (the capture's masks), the other pixels whose ray crosses the unit sphere (ground and
+        surroundings the SDF renders) and those beyond it (the NeRF++ background): each region's
+        PSNR and share of the frame's squared error.
 
-Both read the ground plane from the normalize stage (`ground_height_unit`, z up in the unit frame).
+noise-kinds and geo-push read the ground plane from the normalize stage (`ground_height_unit`, z up in the unit frame).
 """
 
 from __future__ import annotations
@@ -22,13 +33,17 @@ import numpy as np
 import torch
 import trimesh
 
-from capture2mesh.evaluation.metrics import inside_visual_hull
-from capture2mesh.evaluation.synthetic import _cameras_and_masks, unit_to_truth
+from scipy.spatial import cKDTree
+
+from capture2mesh.evaluation.metrics import cull_by_visual_hull, inside_visual_hull, sample_surface
+from capture2mesh.evaluation.synthetic import _cameras_and_masks, _seen_truth, unit_to_truth
 from capture2mesh.neural import hi_neus
 from capture2mesh.neural.config import config_from_dict
 from capture2mesh.neural.data import RayBank, load_views, split_views
 from capture2mesh.neural.query import load_fields
-from capture2mesh.neural.rendering import render_rays
+from capture2mesh.evaluation.psnr import _mask_for
+from capture2mesh.neural.rendering import render_rays, sphere_interval
+from capture2mesh.neural.train import render_view
 
 
 def _normalize_folder(work: Path) -> Path:
@@ -79,10 +94,7 @@ def _slab_probes(fields, ground: float) -> dict[str, torch.Tensor]:
 
 def geo_push(work: Path, train_key: str, batches: int) -> None:
     normalize, device = _normalize_folder(work), torch.device("cpu")
-    models = sorted((work / "train").glob(f"{train_key}*/model.pt"))
-    if not models:
-        raise SystemExit(f"No finished train stage in {work / 'train'} starts with {train_key!r}.")
-    folder = models[0].parent
+    folder = _train_folder(work, train_key)
     config = config_from_dict(json.loads((folder / "train_config.json").read_text()))
     geo = config.hi_neus
     fields = load_fields(folder / "model.pt", folder / "train_config.json", device)
@@ -133,6 +145,70 @@ def geo_push(work: Path, train_key: str, batches: int) -> None:
                   f"{change['middle']:+.4f}, underside {change['underside']:+.4f}")
 
 
+def missed_truth(mesh_path: Path, work: Path, capture: Path, samples_per_diagonal: int = 500) -> None:
+    truth = trimesh.load(capture / "object.ply", process=False)
+    diagonal = float(np.linalg.norm(truth.extents))
+    spacing = diagonal / samples_per_diagonal  # as `grade` samples
+    mesh = trimesh.load(mesh_path, process=False)
+    mesh.apply_transform(unit_to_truth(capture, _normalize_folder(work) / "transforms.json"))
+    projections, masks = _cameras_and_masks(capture)
+    kept = cull_by_visual_hull(mesh, projections, masks, 4).kept
+    points = sample_surface(truth, spacing)
+    seen = _seen_truth(capture, truth, points, projections, offset=2 * spacing)
+    distance = cKDTree(sample_surface(kept, spacing)).query(points)[0]
+    matched = distance < 0.01 * diagonal
+    up = np.asarray(json.loads((capture / "scene.json").read_text())["world_up"], dtype=float)
+    height = points @ up - (points @ up).min()
+    normal_up = truth.face_normals[cKDTree(truth.triangles_center).query(points)[1]] @ up
+    print(f"{mesh_path}: GT seen by some camera {100 * seen.mean():.1f} %; completeness @1 %: all GT "
+          f"{100 * matched.mean():.2f} %, seen GT {100 * matched[seen].mean():.2f} %; all GT if every seen "
+          f"point were matched {100 * (1 - (~matched & ~seen).mean()):.2f} %")
+    quantiles = (5, 25, 50, 75, 95)
+    for label, missed in (("missed, seen", ~matched & seen), ("missed, unseen", ~matched & ~seen)):
+        if not missed.any():
+            print(f"{label}: none")
+            continue
+        print(f"{label}: {100 * missed.mean():.2f} % of all GT; percentiles {quantiles} of height / object height "
+              f"{np.percentile(height[missed] / height.max(), quantiles).round(3).tolist()}, of the normal's up "
+              f"component {np.percentile(normal_up[missed], quantiles).round(2).tolist()}, of the distance "
+              f"(% diagonal) {np.percentile(100 * distance[missed] / diagonal, quantiles).round(2).tolist()}")
+
+
+def _train_folder(work: Path, train_key: str) -> Path:
+    models = sorted((work / "train").glob(f"{train_key}*/model.pt"))
+    if not models:
+        raise SystemExit(f"No finished train stage in {work / 'train'} starts with {train_key!r}.")
+    return models[0].parent
+
+
+def psnr_regions(work: Path, capture: Path, train_keys: list[str], max_side: int = 160) -> None:
+    normalize, device = _normalize_folder(work), torch.device("cpu")
+    for key in train_keys:
+        folder = _train_folder(work, key)
+        config = config_from_dict(json.loads((folder / "train_config.json").read_text()))
+        fields = load_fields(folder / "model.pt", folder / "train_config.json", device)
+        _, held_out = split_views(load_views(normalize, max_side, device), config.holdout_every)
+        regions = {"object": [0.0, 0], "sphere, not object": [0.0, 0], "beyond the sphere": [0.0, 0]}
+        with torch.no_grad():
+            for view in held_out:
+                h, w = view.rgb.shape[:2]
+                error = ((render_view(fields, view, config) - view.rgb.reshape(-1, 3)) ** 2).mean(-1)
+                mask = _mask_for(view.name, [capture / "masks"], h, w)
+                if mask is None:
+                    raise SystemExit(f"{capture / 'masks'} has no mask for the held-out view {view.name}.")
+                crossing = sphere_interval(view.origins, view.directions)[2]
+                mask = mask.reshape(-1)
+                for region, chosen in zip(regions, (mask, crossing & ~mask, ~crossing)):
+                    regions[region][0] += float(error[chosen].sum())
+                    regions[region][1] += int(chosen.sum())
+        total, pixels = sum(s for s, _ in regions.values()), sum(n for _, n in regions.values())
+        parts = [f"{region} {-10 * np.log10(s / max(n, 1)):.2f} dB ({100 * n / pixels:.0f} % of the pixels, "
+                 f"{100 * s / total:.0f} % of the error)" for region, (s, n) in regions.items()]
+        method = "Hi-NeuS" if config.hi_neus.enabled else "plain"
+        print(f"{folder.name} ({method}, seed {config.seed}): frame {-10 * np.log10(total / pixels):.2f} dB; "
+              + "; ".join(parts))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
@@ -143,9 +219,21 @@ def main() -> None:
     push.add_argument("work", type=Path)
     push.add_argument("train_key", help="A train stage folder in WORK (a prefix is enough).")
     push.add_argument("--batches", type=int, default=12)
+    missed = commands.add_parser("missed-truth", help="Where a mesh misses the GT, seen and unseen.")
+    missed.add_argument("mesh", type=Path, help="A mesh in the unit frame: raw.ply (extract) or mesh.ply (cleanup).")
+    missed.add_argument("work", type=Path)
+    missed.add_argument("capture", type=Path, help="The rendered capture (object.ply, masks/, scene.json).")
+    regions = commands.add_parser("psnr-regions", help="Held-out error on the object, the rest of the sphere, beyond it.")
+    regions.add_argument("work", type=Path)
+    regions.add_argument("capture", type=Path, help="The rendered capture (masks/).")
+    regions.add_argument("train_keys", nargs="+", help="Train stage folders in WORK (prefixes are enough).")
     args = parser.parse_args()
     if args.command == "noise-kinds":
         noise_kinds(args.work, args.capture)
+    elif args.command == "missed-truth":
+        missed_truth(args.mesh, args.work, args.capture)
+    elif args.command == "psnr-regions":
+        psnr_regions(args.work, args.capture, args.train_keys)
     else:
         geo_push(args.work, args.train_key, args.batches)
 

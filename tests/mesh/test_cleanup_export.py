@@ -36,10 +36,10 @@ def test_isolation_keeps_the_object_and_drops_ground_floaters_and_shell():
     assert stats.ground_faces_removed >= len(ground.faces)  # the ground, and the shell below it
 
 
-@pytest.mark.parametrize("detail", ["xr", "preview"])
+@pytest.mark.parametrize("detail", sorted(DETAIL_BUDGETS))
 def test_decimation_hits_the_budget_and_keeps_colours(detail):
-    mesh = coloured_sphere(subdivisions=6)  # 81,920 faces
     budget = DETAIL_BUDGETS[detail]
+    mesh = coloured_sphere(subdivisions=6 if budget < 60_000 else 7)  # 81,920 or 327,680 faces
     result = repair_and_decimate(mesh, budget)
     assert abs(len(result.faces) - budget) <= 0.05 * budget
     top = result.vertices[:, 2] > 0.2

@@ -86,3 +86,19 @@ def test_the_grid_configs_native_switch_keeps_the_forward_off_the_compiled_kerne
     field = SDFField(FieldConfig(activation="relu", grid=GridConfig(levels=4, log2_table=12, native=False)))
     with torch.no_grad():
         assert field.sdf(torch.rand(100, 3) - 0.5).shape == (100,)
+
+
+@pytest.mark.parametrize("inputs, hidden, outputs, taken", [
+    (19, 64, 16, True), (64, 256, 64, True), (7, 8, 1, True),
+    (19, 60, 16, False),   # hidden not a multiple of 8
+    (19, 264, 16, False),  # hidden past 256
+    (67, 64, 3, False),    # inputs past 64 (the colour network's)
+    (19, 64, 65, False),   # outputs past 64
+])
+def test_a_network_mlp_c_does_not_take_runs_in_pytorch(inputs, hidden, outputs, taken):
+    kernels = native.load()
+    assert kernels is not None, native.load_error()
+    assert kernels.takes_mlp(inputs, hidden, outputs) == taken
+    net = mlp(inputs, hidden, 1, outputs, "relu")
+    out, _ = relu_mlp_with_slope(net, torch.randn(9, inputs).requires_grad_(True))
+    assert _node_name(out) == ("NativeReluMLPWithSlopeBackward" if taken else "ReluMLPWithSlopeBackward")

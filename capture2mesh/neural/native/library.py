@@ -102,6 +102,7 @@ class Kernels:
                                    None),
             "relu_mlp_forward": (mlp + [pointer, pointer, pointer, count], count),
             "relu_mlp_backward": (mlp + [pointer] * 7 + [count], count),
+            "relu_mlp_takes": ([count, count, count], count),
         }
         for name, (arguments, result) in signatures.items():
             getattr(library, name).argtypes = arguments
@@ -195,7 +196,6 @@ class Kernels:
             raise MemoryError("relu_mlp_backward: no memory for the per-thread sums")
         return (grad_z, *grads)
 
-    @staticmethod
-    def takes_mlp(inputs: int, hidden: int, outputs: int) -> bool:
-        """Whether mlp.c takes this shape (hidden a multiple of 8 up to 256; inputs, outputs ≤ 64)."""
-        return hidden % 8 == 0 and 0 < hidden <= 256 and 0 < inputs <= 64 and 0 < outputs <= 64
+    def takes_mlp(self, inputs: int, hidden: int, outputs: int) -> bool:
+        """Whether mlp.c takes this shape (as built: hidden a multiple of 8 up to 256; inputs, outputs ≤ 64)."""
+        return bool(self._library.relu_mlp_takes(inputs, hidden, outputs))

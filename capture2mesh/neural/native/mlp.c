@@ -231,6 +231,10 @@ static int shape_ok(int inputs, int hidden, int outputs) {
            && outputs > 0 && outputs <= MAX_WIDTH;
 }
 
+/* 1 where relu_mlp_forward and relu_mlp_backward take this shape: the callers ask here, so the
+ * limits live in one place. */
+int relu_mlp_takes(int inputs, int hidden, int outputs) { return shape_ok(inputs, hidden, outputs); }
+
 /* out (N×O) and, unless NULL, slope (N×I). Returns 0 on a shape it does not take or no memory. */
 int relu_mlp_forward(const float *z, int64_t n, int inputs, int hidden, int outputs, const float *w1,
                      const float *b1, const float *w2, const float *b2, float *out, float *slope, int threads) {
