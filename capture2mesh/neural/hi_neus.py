@@ -149,12 +149,14 @@ def pull(points: torch.Tensor, sdf: torch.Tensor, gradients: torch.Tensor, detac
     return points - sdf[:, None] * direction
 
 
-def nearest(a: torch.Tensor, b: torch.Tensor, chunk: int = 512) -> torch.Tensor:
+def nearest(a: torch.Tensor, b: torch.Tensor, chunk: int = 1024) -> torch.Tensor:
     """For each point of a, the squared distance to its nearest point of b (chunked). The match is
-    found without gradients; the distance to it is then differentiable in both (cdist's own
-    backward is slow on the CPU). A row-wise min: on the CPU, min over rows was 10× slower."""
+    found without gradients, as the least |b|² − 2 a·b (|a − b|² less |a|², the same in a row: one
+    product, no square root; half cdist's time for 1024 × 1024 here); the distance to it is then
+    computed exactly and differentiable in both. A row-wise argmin: over rows it was 10× slower."""
     with torch.no_grad():
-        match = torch.cat([torch.cdist(part, b).min(dim=1).indices for part in a.split(chunk)])
+        squared_b = (b * b).sum(-1)[None]
+        match = torch.cat([torch.addmm(squared_b, part, b.t(), alpha=-2).argmin(dim=1) for part in a.split(chunk)])
     return ((a - b[match]) ** 2).sum(-1)
 
 
@@ -189,15 +191,16 @@ def geometric_loss(field: SDFField, queries: torch.Tensor, sdf: torch.Tensor, gr
             hinged(nearest(targets, pulled), targets, support, resolution, config) ** 2).mean()
     index, inside = cell_index(pulled, resolution)
     keep = inside & state.valid[index]  # x_q': inside the cube, in cells some ray sample reached
+    loss, terms = loss_cd, {"cd": loss_cd.item(), "valid_fraction": keep.float().mean().item()}
+    if not (config.w_surf or config.w_global):  # the CPU preset's: neither term is computed, nor logged
+        return loss, terms
+    loss_surf = loss_global = pulled.new_tensor(0.0)
     if keep.any():
         kept = pulled[keep]
-        # eq. 9: surface points should have f = 0 (one more SDF evaluation, skipped at weight 0)
-        loss_surf = field.sdf_first_order(kept).abs().mean() if config.w_surf else pulled.new_tensor(0.0)
+        if config.w_surf:  # eq. 9: surface points should have f = 0 (one more SDF evaluation)
+            loss_surf = field.sdf_first_order(kept).abs().mean()
         buffered = state.sdf[index[keep]].abs()  # eq. 8: |f(x_q')| read from the buffer
         loss_global = (buffered - to_targets[keep]).abs().mean()
-    else:
-        loss_surf = loss_global = pulled.new_tensor(0.0)
-    loss = loss_cd + config.w_surf * loss_surf + config.w_global * loss_global
-    return loss, {"cd": loss_cd.item(), "surf": loss_surf.item(), "global": loss_global.item(),
-                  "valid_fraction": keep.float().mean().item()}
+    terms.update({"surf": loss_surf.item(), "global": loss_global.item()})
+    return loss + config.w_surf * loss_surf + config.w_global * loss_global, terms
 

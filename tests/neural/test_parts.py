@@ -212,6 +212,19 @@ def test_the_margin_leaves_points_near_the_pseudo_surface_to_the_photometric_los
     assert far.item() > 0.5 * (2 * cell) ** 2  # beyond the margin, the distance left still counts
 
 
+def test_l_surf_and_l_global_at_weight_zero_are_neither_computed_nor_logged():
+    field, sphere, queries, sdf, gradient, state = _pulled_onto_an_exact_sphere(500)
+    targets = sphere * 0.7
+    state.sdf.fill_(0.3)  # L_global = mean | |f| − d | is not 0 here
+    alone, terms = hi_neus.geometric_loss(field, queries, sdf, gradient, targets, state, state.valid, 64,
+                                          HiNeusConfig(w_surf=0.0, w_global=0.0))
+    assert set(terms) == {"cd", "valid_fraction"} and alone.item() == terms["cd"] > 0
+    full, terms = hi_neus.geometric_loss(field, queries, sdf, gradient, targets, state, state.valid, 64,
+                                         HiNeusConfig(w_surf=0.1, w_global=0.1))
+    assert terms["global"] > 0 and full.item() == pytest.approx(
+        terms["cd"] + 0.1 * terms["surf"] + 0.1 * terms["global"], rel=1e-5)
+
+
 def _shell_cells(radius: float, resolution: int = 64) -> torch.Tensor:
     """R³ bool: the cells whose centres lie within a cell of the sphere of this radius."""
     centres = (torch.arange(resolution) + 0.5) / resolution * 2 - 1
