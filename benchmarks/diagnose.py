@@ -32,16 +32,15 @@ from pathlib import Path
 import numpy as np
 import torch
 import trimesh
-
 from scipy.spatial import cKDTree
 
 from capture2mesh.evaluation.metrics import cull_by_visual_hull, inside_visual_hull, sample_surface
+from capture2mesh.evaluation.psnr import _mask_for
 from capture2mesh.evaluation.synthetic import _cameras_and_masks, _seen_truth, unit_to_truth
 from capture2mesh.neural import hi_neus
 from capture2mesh.neural.config import config_from_dict
 from capture2mesh.neural.data import RayBank, load_views, split_views
 from capture2mesh.neural.query import load_fields
-from capture2mesh.evaluation.psnr import _mask_for
 from capture2mesh.neural.rendering import render_rays, sphere_interval
 from capture2mesh.neural.train import render_view
 

@@ -41,11 +41,8 @@ class GridBuffer:
 
     def __init__(self, resolution: int, device: torch.device, average: str = "samples"):
         self.resolution, self.average = resolution, average
-        cells = resolution ** 3
-        self.weight_sum = torch.zeros(cells, device=device)
-        self.sdf_sum = torch.zeros(cells, device=device)
-        self.hits = torch.zeros(cells, device=device)
-        self.ray_hits = torch.zeros(cells, device=device)
+        self.sums = torch.zeros(resolution ** 3, 4, device=device)  # a cell's four sums side by side
+        self.weight_sum, self.sdf_sum, self.hits, self.ray_hits = self.sums.unbind(1)  # views
 
     @torch.no_grad()
     def record(self, points: torch.Tensor, weights: torch.Tensor, sdf: torch.Tensor) -> None:
@@ -53,9 +50,9 @@ class GridBuffer:
         samples_per_ray = points.shape[-2]
         points, weights, sdf = points.reshape(-1, 3), weights.reshape(-1), sdf.reshape(-1)
         kernel = native.load() if points.device.type == "cpu" else None
-        if kernel is not None:  # one pass in C, 0.16 ms; the PyTorch path below took 0.5–1.5 ms per step
+        if kernel is not None:  # one pass in C: 0.6 ms alone, 1.8 ms in a training step (AMD EPYC, 1024 rays)
             kernel.buffer_record(*(t.float().contiguous() for t in (points, weights, sdf)), samples_per_ray,
-                                 self.resolution, self.weight_sum, self.sdf_sum, self.hits, self.ray_hits)
+                                 self.resolution, self.sums)
             return
         index, inside = cell_index(points, self.resolution)
         counted = inside.to(self.hits.dtype)  # a point outside adds 0 to its clamped cell (no boolean gather)
@@ -83,8 +80,7 @@ class GridBuffer:
         valid = self.hits > 0
         count = (self.ray_hits if self.average == "rays" else self.hits).clamp_min(1)
         state = BufferState(self.weight_sum / count, self.sdf_sum / self.hits.clamp_min(1), valid)
-        for tensor in (self.weight_sum, self.sdf_sum, self.hits, self.ray_hits):
-            tensor.zero_()
+        self.sums.zero_()
         return state
 
 
@@ -96,14 +92,17 @@ def contrast(weights: torch.Tensor, valid: torch.Tensor, delta: float) -> torch.
 
 class TargetSampler:
     """x_t ~ P(x | w_{t−1}): cells drawn by contrasted weight, a uniform point inside each. The
-    buffer changes once per refresh, so its cumulative distribution is built once, not per step."""
+    buffer changes once per refresh, so its cumulative distribution is built once, not per step,
+    over the support's cells only (a few thousand of R³): the same sums as over all cells, as the
+    others add 0, so the same cells are drawn, and each draw searches a table that stays in cache."""
 
     def __init__(self, state: BufferState, resolution: int, delta: float):
         self.resolution = resolution
         contrasted = contrast(state.weights, state.valid, delta)
         self.support = contrasted > 0  # R³ bool: the cells targets are drawn from
-        self.cdf = contrasted.double().cumsum(0)
-        self.empty = bool(self.cdf[-1] <= 0)  # read once per refresh (a device sync on CUDA), not per draw
+        self.cells = self.support.nonzero().squeeze(1)
+        self.cdf = contrasted[self.cells].double().cumsum(0)
+        self.empty = len(self.cells) == 0  # known once per refresh (a device sync on CUDA), not per draw
 
     def draw(self, count: int, generator: torch.Generator | None) -> torch.Tensor | None:
         """`count` targets in [−1, 1]³, or None while no cell carries weight."""
@@ -111,7 +110,7 @@ class TargetSampler:
             return None
         device = self.cdf.device
         u = torch.rand(count, device=device, generator=generator, dtype=torch.float64) * self.cdf[-1]
-        cells = torch.searchsorted(self.cdf, u, right=True).clamp_max(len(self.cdf) - 1)
+        cells = self.cells[torch.searchsorted(self.cdf, u, right=True).clamp_max(len(self.cdf) - 1)]
         r = self.resolution
         ijk = torch.stack([cells % r, (cells // r) % r, cells // (r * r)], -1).float()
         jitter = torch.rand(count, 3, device=device, generator=generator)

@@ -212,10 +212,10 @@ void jacobian_apply_backward(const float *jac, const float *s, int64_t stride, c
  * samples come ray by ray (samples_per_ray each, sorted along the ray): a ray adds one ray hit to
  * each cell it has samples in. A line meets a convex cell in one interval, so the samples of one
  * ray in one cell are consecutive and a change of cell is a new hit. One thread: samples of one
- * ray share cells, so threads would contend for the same sums. */
+ * ray share cells, so threads would contend for the same sums. sums is R³ × 4, each cell's four
+ * sums side by side: a sample touches one cache line, not four arrays' (in training they are cold). */
 void grid_buffer_record(const float *points, const float *weights, const float *sdf, int64_t n,
-                        int64_t samples_per_ray, int resolution, float *weight_sum, float *sdf_sum,
-                        float *hits, float *ray_hits) {
+                        int64_t samples_per_ray, int resolution, float *sums) {
     const float half = 0.5f * (float)resolution;
     int64_t previous = -1;
     for (int64_t i = 0; i < n; i++) {
@@ -231,10 +231,11 @@ void grid_buffer_record(const float *points, const float *weights, const float *
             cell[d] = c < resolution ? c : resolution - 1;
         }
         int64_t index = cell[0] + resolution * (cell[1] + resolution * cell[2]);
-        weight_sum[index] += weights[i];
-        sdf_sum[index] += sdf[i];
-        hits[index] += 1.0f;
-        if (index != previous) ray_hits[index] += 1.0f;
+        float *cell_sums = sums + 4 * index;  /* Σw, Σf, hits, ray hits: one cache line */
+        cell_sums[0] += weights[i];
+        cell_sums[1] += sdf[i];
+        cell_sums[2] += 1.0f;
+        if (index != previous) cell_sums[3] += 1.0f;
         previous = index;
     }
 }

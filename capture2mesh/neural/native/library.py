@@ -98,8 +98,7 @@ class Kernels:
                                         pointer, pointer, count], None),
             "jacobian_apply": ([pointer, pointer, size, size, count, pointer, count], None),
             "jacobian_apply_backward": ([pointer, pointer, size, pointer, size, count, pointer, pointer, count], None),
-            "grid_buffer_record": ([pointer, pointer, pointer, size, size, count, pointer, pointer, pointer, pointer],
-                                   None),
+            "grid_buffer_record": ([pointer, pointer, pointer, size, size, count, pointer], None),
             "relu_mlp_forward": (mlp + [pointer, pointer, pointer, count], count),
             "relu_mlp_backward": (mlp + [pointer] * 7 + [count], count),
             "relu_mlp_takes": ([count, count, count], count),
@@ -161,14 +160,14 @@ class Kernels:
         return grad_jacobian, grad_s
 
     def buffer_record(self, points: torch.Tensor, weights: torch.Tensor, sdf: torch.Tensor, samples_per_ray: int,
-                      resolution: int, weight_sum: torch.Tensor, sdf_sum: torch.Tensor, hits: torch.Tensor,
-                      ray_hits: torch.Tensor) -> None:
+                      resolution: int, sums: torch.Tensor) -> None:
         """Adds each sample's weight, SDF and one hit to its cell's sums, and each ray one ray hit
         per cell it has samples in (hi_neus.GridBuffer.record): points N × 3 ray by ray, weights
-        and sdf N, the sums R³."""
+        and sdf N, sums R³ × 4 (Σ w, Σ f, hits, ray hits)."""
+        if not sums.is_contiguous() or sums.shape != (resolution ** 3, 4):  # C writes 4 R³ floats there
+            raise ValueError(f"buffer_record: sums must be a contiguous {resolution}³ × 4 tensor")
         self._library.grid_buffer_record(_pointer(points), _pointer(weights), _pointer(sdf), len(points),
-                                         samples_per_ray, resolution, _pointer(weight_sum), _pointer(sdf_sum),
-                                         _pointer(hits), _pointer(ray_hits))
+                                         samples_per_ray, resolution, _pointer(sums))
 
     # The fused ReLU MLP (mlp.c; relu_mlp.py gives the math)
     def relu_mlp_forward(self, z: torch.Tensor, w1: torch.Tensor, b1: torch.Tensor, w2: torch.Tensor,
