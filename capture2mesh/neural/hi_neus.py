@@ -191,7 +191,7 @@ def geometric_loss(field: SDFField, queries: torch.Tensor, sdf: torch.Tensor, gr
     index, inside = cell_index(pulled, resolution)
     keep = inside & state.valid[index]  # x_q': inside the cube, in cells some ray sample reached
     loss, terms = loss_cd, {"cd": loss_cd.item(), "valid_fraction": keep.float().mean().item()}
-    if not (config.w_surf or config.w_global):  # the CPU preset's: neither term is computed, nor logged
+    if not (config.w_surf or config.w_global):  # both presets: neither term computed nor logged
         return loss, terms
     loss_surf = loss_global = pulled.new_tensor(0.0)
     if keep.any():
