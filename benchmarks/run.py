@@ -117,8 +117,9 @@ def main() -> None:
     if args.throughput:
         rows = throughput.paired_rows(args.throughput, args.baseline) if args.baseline else \
             throughput.throughput_rows(args.throughput)
+        # named by the commit(s) measured: a day's second run of other code keeps the first one's file
         baseline = f"-vs-{_commit(args.baseline)}" if args.baseline else ""
-        _write_results(commit, f"-throughput{baseline}", rows, [])
+        _write_results(commit, f"-throughput-{commit}{baseline}", rows, [])
         return
     if args.scene:
         scenes = tuple(dict.fromkeys(args.scene))
