@@ -125,7 +125,7 @@ def main() -> None:
         scenes = tuple(dict.fromkeys(args.scene))
         with (contextlib.nullcontext(str(args.keep)) if args.keep else tempfile.TemporaryDirectory()) as folder:
             Path(folder).mkdir(parents=True, exist_ok=True)
-            _write_results(commit, "-" + "-".join(scenes) + (f"-seed{args.seed}" if args.seed else ""), [],
+            _write_results(commit, "-" + "-".join(scenes) + (f"-seed{args.seed}" if args.seed else "") + f"-{commit}", [],
                            quality.run_suite(Path(folder), False, scenes, args.seed))
         return
     spec = ExampleSpec(frames=30, width=240, height=180) if args.quick else ExampleSpec()
@@ -160,7 +160,7 @@ def main() -> None:
             rows.append(_real_capture_row("watch photos, normalize → export", seconds, outcomes))
         quality_rows = quality.run_suite(tmp, args.quick)
         rows += throughput.throughput_rows(example_capture, steps=60 if args.quick else 200, repeats=1 if args.quick else 5)
-    _write_results(commit, "-quick" if args.quick else "", rows, quality_rows)
+    _write_results(commit, f"-quick-{commit}" if args.quick else f"-{commit}", rows, quality_rows)
 
 
 def machine() -> str:

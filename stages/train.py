@@ -28,17 +28,19 @@ class TrainParams:
         "float32", "Hidden layers of the colour network in bfloat16 (float32 accumulation and output layer; auto: where "
                    "the hardware runs bfloat16 natively). 1.2× faster steps here, but on one example capture it cost the "
                    "object 3.7 dB of masked PSNR with the analytic gradient, so float32 is the default.")
-    steps: int = setting(1100, "Optimization steps (2–4 min on 2 CPU cores at the preview sizes).")
+    steps: int = setting(1600, "Optimization steps (2–4 min on 2 CPU cores at the preview sizes).")
     rays_per_step: int = setting(
-        2048, "Rays per step that cross the unit sphere, drawn across all training views; the rays that miss it are "
+        1024, "Rays per step that cross the unit sphere, drawn across all training views; the rays that miss it are "
               "drawn too, in their share of the pixels, and cost no SDF sample (background only): the SDF's work per step does not "
               "depend on how much of the frames the sphere fills. On the example (70 % of its pixels cross), 1024 drawn over all "
               "pixels gave 0.2 / 0.1 dB less held-out PSNR and 0.7 / 0.3 dB less masked PSNR (plain / Hi-NeuS, seed 0) in 0.7× "
-              "the time (ablation of 2026-12-16, -uniform against -misses). Each step has costs that do not grow with its rays "
-              "(Adam over the grid's tables, L_geo's pulled points, per-op overhead), which more rays share: 1024 rather than "
-              "512 gave 1.2× the samples/s; 2048 × 1100 steps rather than 1024 × 1600 gave 1.2–1.3× in about the same training "
-              "time, on the example (seed 0) held-out PSNR −0.13 / −0.20 dB, masked PSNR +0.35 / +0.24 dB, masked Chamfer "
-              "alike (plain / Hi-NeuS; ablation of 2026-12-17, -budget2048-1100).")
+              "the time (ablation of 2026-12-16, -uniform against -misses). 1024 rather than 512: the per-step costs that do not "
+              "grow with the rays (Adam, L_geo, per-op overhead) are shared by twice the samples, 1.2× the samples/s, "
+              "and the example's held-out PSNR was 0.7–1.8 dB higher on each of 3 seeds, both methods (ablation of 2026-12-15 "
+              "against that of 1a74a7f at 512). 2048 × 1100 steps (anneal 340, geo_start 275, refresh_every 7) ran at "
+              "1.2–1.3× the samples/s in about the same time, but weakened Hi-NeuS: on the bunny's seed 2 it took only 16 % "
+              "off the raw Noise%, and it lowered the object's PSNR against the plain backbone on 4 of 7 scene-seeds (bench "
+              "of 65340ef and its ablations of 2026-12-17): not the default.")
     learning_rate: float = setting(0.01, "Adam learning rate (warm-up, then cosine decay).")
     grid_levels: int = setting(8, "Grid levels of the ngp encoding.")
     grid_log2_table: int = setting(16, "log2 entries per grid level.")
@@ -50,7 +52,7 @@ class TrainParams:
         1e-4, "The colour network runs only on samples whose rendering weight exceeds this (0: on all). Once the "
               "surface is sharp that is a tenth (example) to a fifth (DTU 24) of them; 1.13× the samples/s on DTU 24, "
               "held-out PSNR not lower.")
-    anneal_steps: int = setting(340, "Cos-anneal length in steps.")
+    anneal_steps: int = setting(500, "Cos-anneal length in steps.")
     inv_s_floor: float = setting(100.0, "A floor under the variance's inv_s, rising geometrically from 20 at step 0 to "
                                         "this at the last step (0: none, NeuS's free variance). Runs whose inv_s rises are above "
                                         "it by step 200 (seeds 0, 1 of the example); there, seed 2's sank to 12 and meshed as fog (masked Chamfer "
@@ -58,12 +60,12 @@ class TrainParams:
     w_eikonal: float = setting(0.1, "Eikonal loss weight (eq. 11).")
     hi_neus: bool = setting(True, "The Hi-NeuS refinement; false trains the plain backbone (the baseline).")
     buffer_resolution: int = setting(64, "Hi-NeuS grid-buffer resolution (32, 64 or 128).")
-    refresh_every: int = setting(7, "Steps accumulated before the buffer is refreshed.")
+    refresh_every: int = setting(10, "Steps accumulated before the buffer is refreshed.")
     buffer_average: Literal["rays", "samples"] = setting(
         "samples", "What divides a buffer cell's summed weight (eq. 6's n_i): its samples, or the rays with samples in it "
                    "(Alg. 1's ray hits). On the example, rays gave held-out / masked PSNR +0.03 / +0.08 dB on seed 0 and "
                    "−0.06 / −0.24 dB on seed 1, Noise% alike (ablation of 2026-12-15): not the default.")
-    geo_start: int = setting(275, "Step at which L_geo switches on.")
+    geo_start: int = setting(400, "Step at which L_geo switches on.")
     geo_stop: int = setting(0, "Step from which L_geo is off again, the last steps left to the photometric loss (0: never). "
                                "On the bunny, 1000 or 1200 did not bring back the PSNR L_geo cost (ablation of 2026-12-14).")
     w_geo: float = setting(1.0, "L_geo weight (eq. 12). The paper's 0.01 or 0.1 are for 300k steps; with the 1-cell margin, "
