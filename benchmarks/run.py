@@ -117,15 +117,14 @@ def main() -> None:
     if args.throughput:
         rows = throughput.paired_rows(args.throughput, args.baseline) if args.baseline else \
             throughput.throughput_rows(args.throughput)
-        # named by the commit(s) measured: a day's second run of other code keeps the first one's file
         baseline = f"-vs-{_commit(args.baseline)}" if args.baseline else ""
-        _write_results(commit, f"-throughput-{commit}{baseline}", rows, [])
+        _write_results(commit, "-throughput", rows, [], after=baseline)
         return
     if args.scene:
         scenes = tuple(dict.fromkeys(args.scene))
         with (contextlib.nullcontext(str(args.keep)) if args.keep else tempfile.TemporaryDirectory()) as folder:
             Path(folder).mkdir(parents=True, exist_ok=True)
-            _write_results(commit, "-" + "-".join(scenes) + (f"-seed{args.seed}" if args.seed else "") + f"-{commit}", [],
+            _write_results(commit, "-" + "-".join(scenes) + (f"-seed{args.seed}" if args.seed else ""), [],
                            quality.run_suite(Path(folder), False, scenes, args.seed))
         return
     spec = ExampleSpec(frames=30, width=240, height=180) if args.quick else ExampleSpec()
@@ -160,7 +159,7 @@ def main() -> None:
             rows.append(_real_capture_row("watch photos, normalize → export", seconds, outcomes))
         quality_rows = quality.run_suite(tmp, args.quick)
         rows += throughput.throughput_rows(example_capture, steps=60 if args.quick else 200, repeats=1 if args.quick else 5)
-    _write_results(commit, f"-quick-{commit}" if args.quick else f"-{commit}", rows, quality_rows)
+    _write_results(commit, "-quick" if args.quick else "", rows, quality_rows)
 
 
 def machine() -> str:
@@ -174,7 +173,9 @@ def machine() -> str:
     return f"{platform.machine()}, {model or 'unknown CPU'}, {os.cpu_count()} cores, {platform.platform()}"
 
 
-def _write_results(commit: str, suffix: str, rows: list[dict], quality_rows: list[dict]) -> None:
+def _write_results(commit: str, kind: str, rows: list[dict], quality_rows: list[dict], after: str = "") -> None:
+    """Results as <date>-<host><kind>-<commit><after>.{json,md}: named by the commit measured, so a
+    later run of the day, of other code, keeps the earlier file."""
     result = {
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "host": socket.gethostname(),
@@ -186,7 +187,7 @@ def _write_results(commit: str, suffix: str, rows: list[dict], quality_rows: lis
         "quality": quality_rows,
     }
     RESULTS.mkdir(parents=True, exist_ok=True)
-    stem = f"{time.strftime('%Y-%m-%d')}-{socket.gethostname()}{suffix}"
+    stem = f"{time.strftime('%Y-%m-%d')}-{socket.gethostname()}{kind}-{commit}{after}"
     (RESULTS / f"{stem}.json").write_text(json.dumps(result, indent=2, default=str) + "\n")
     lines = [f"# Benchmarks {result['date']}", "", f"- machine: {result['machine']}",
              f"- commit: {result['commit']}", f"- command: `{result['command']}`", "",

@@ -38,7 +38,7 @@ class TrainParams:
               "grow with the rays (Adam, L_geo, per-op overhead) are shared by twice the samples, 1.2× the samples/s, "
               "and the example's held-out PSNR was 0.7–1.8 dB higher on each of 3 seeds, both methods (ablation of 2026-12-15 "
               "against that of 1a74a7f at 512). 2048 × 1100 steps (anneal 340, geo_start 275, refresh_every 7) ran at "
-              "1.2–1.3× the samples/s in about the same time, but weakened Hi-NeuS: on the bunny's seed 2 it took only 16 % "
+              "1.03–1.2× the samples/s (Hi-NeuS, side by side) in about the same time, but weakened Hi-NeuS: on the bunny's seed 2 it took only 16 % "
               "off the raw Noise%, and it lowered the object's PSNR against the plain backbone on 4 of 7 scene-seeds (bench "
               "of 65340ef and its ablations of 2026-12-17): not the default.")
     learning_rate: float = setting(0.01, "Adam learning rate (warm-up, then cosine decay).")
