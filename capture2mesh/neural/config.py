@@ -75,6 +75,9 @@ class RenderConfig:
     """The colour network runs only on samples whose rendering weight exceeds this (0: on all).
     A skipped sample would add less than this to its pixel; empty space and what lies behind a
     surface make up most samples once the surface is sharp."""
+    native: bool = True
+    """On the CPU, the rendering weights (cosine, eq. 3, eq. 1) and the eikonal term (eq. 11) from
+    the compiled kernels (native/render.c); False runs the PyTorch path (same math, slower)."""
 
 
 @dataclass(frozen=True)

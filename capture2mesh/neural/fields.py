@@ -152,8 +152,11 @@ class ColorField(nn.Module):
         self.net = mlp(inputs, config.hidden, config.color_layers, 3, "relu")
         self.bfloat16 = config.color_precision == "bfloat16"
 
-    def forward(self, x, directions, normals, features) -> torch.Tensor:
-        inputs = torch.cat([x, self.view_encoding(directions), normals, features], -1)
+    def forward(self, x, directions: torch.Tensor | None, normals, features,
+                view: torch.Tensor | None = None) -> torch.Tensor:
+        """`view`: the directions already encoded, in their place (the renderer encodes each ray's
+        direction once, not once per sample)."""
+        inputs = torch.cat([x, self.view_encoding(directions) if view is None else view, normals, features], -1)
         with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=self.bfloat16):
             hidden = self.net[:-1](inputs)
         return torch.sigmoid(self.net[-1](hidden.float()))
@@ -181,11 +184,13 @@ class BackgroundField(nn.Module):
         inputs = 4 + (self.position_encoding.output_dim - 3) + self.view_encoding.output_dim
         self.net = mlp(inputs, config.background_hidden, 2, 4, "relu")
 
-    def forward(self, x: torch.Tensor, directions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, x: torch.Tensor, directions: torch.Tensor | None,
+                view: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """`view`: the directions already encoded, in their place (as ColorField's)."""
         radius = x.norm(dim=-1, keepdim=True).clamp_min(1.0)
         on_sphere = x / radius
         encoded = torch.cat([on_sphere, 1.0 / radius, self.position_encoding(on_sphere)[:, 3:],
-                             self.view_encoding(directions)], dim=-1)
+                             self.view_encoding(directions) if view is None else view], dim=-1)
         out = self.net(encoded)
         return nn.functional.softplus(out[:, 0]), torch.sigmoid(out[:, 1:])
 

@@ -9,6 +9,8 @@ import torch
 
 from capture2mesh.neural.config import RenderConfig
 from capture2mesh.neural.fields import Fields
+from capture2mesh.neural.native import library as native_library
+from capture2mesh.neural.native import render as native_render
 
 
 @dataclass
@@ -54,6 +56,31 @@ def composite(alpha: torch.Tensor) -> torch.Tensor:
     """w_i = α_i Π_{j<i} (1 − α_j) (eq. 1)."""
     transmittance = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1 - alpha + 1e-7], -1), -1)
     return alpha * transmittance[:, :-1]
+
+
+def rendering_weights(sdf: torch.Tensor, gradients: torch.Tensor, directions: torch.Tensor, dists: torch.Tensor,
+                      inv_s: torch.Tensor, cos_anneal: float, native: bool = True) -> torch.Tensor:
+    """w (rays × samples) of the samples' SDF f and ∇f (rays·samples), on rays `directions` (rays × 3)
+    cut into sections `dists` (rays × samples). On the CPU one compiled pass per ray (native/render.c)
+    where it can, else the PyTorch ops below."""
+    kernel = native_library.load() if native and sdf.device.type == "cpu" else None
+    if native_render.serves(kernel, sdf, directions, dists):
+        return native_render.NeusWeights.apply(sdf, gradients, directions, dists, inv_s, float(cos_anneal), kernel)
+    rays = len(dists)
+    true_cos = (directions[:, None, :] * gradients.reshape(rays, -1, 3)).sum(-1).reshape(-1)
+    # Cos-anneal (NeuS): early, the opacity sees the surface from both sides; later only front-facing.
+    cos = -(torch.relu(-true_cos * 0.5 + 0.5) * (1 - cos_anneal) + torch.relu(-true_cos) * cos_anneal)
+    return composite(neus_alpha(sdf.reshape(-1), cos, dists.reshape(-1), inv_s).reshape(rays, -1))
+
+
+def eikonal_loss(gradients: torch.Tensor, native: bool = True) -> torch.Tensor:
+    """Eq. 11: the mean of (|∇f| − 1)² over gradients … × 3; on the CPU one compiled pass each way
+    (native/render.c) where it can."""
+    flat = gradients.reshape(-1, 3)
+    kernel = native_library.load() if native and flat.device.type == "cpu" and flat.dtype == torch.float32 else None
+    if kernel is not None:
+        return native_render.EikonalLoss.apply(flat, kernel)
+    return ((flat.norm(dim=-1) - 1) ** 2).mean()
 
 
 def _sample_pdf(bins: torch.Tensor, weights: torch.Tensor, count: int, generator: torch.Generator | None):
@@ -126,14 +153,9 @@ def _foreground(fields: Fields, origins, directions, near, far, config: RenderCo
     dists = torch.cat([t[:, 1:] - t[:, :-1], (far - t[:, -1:].squeeze(-1)).clamp_min(1e-3)[:, None]], -1)
     mid = t + dists / 2
     points = origins[:, None] + directions[:, None] * mid[..., None]
-    flat_dirs = directions[:, None].expand_as(points).reshape(-1, 3)
     sdf, features, gradients, laplacian = fields.sdf.with_derivatives(points.reshape(-1, 3), create_graph=create_graph)
-    true_cos = (flat_dirs * gradients).sum(-1)
-    # Cos-anneal (NeuS): early, the opacity sees the surface from both sides; later only front-facing.
-    cos = -(torch.relu(-true_cos * 0.5 + 0.5) * (1 - cos_anneal) + torch.relu(-true_cos) * cos_anneal)
-    alpha = neus_alpha(sdf, cos, dists.reshape(-1), fields.variance.inv_s()).reshape(rays, -1)
-    weights = composite(alpha)
-    colors, seen = _sample_colors(fields, points.reshape(-1, 3), flat_dirs, gradients, features,
+    weights = rendering_weights(sdf, gradients, directions, dists, fields.variance.inv_s(), cos_anneal, config.native)
+    colors, seen = _sample_colors(fields, points.reshape(-1, 3), directions, gradients, features,
                                   weights.detach().reshape(-1), config.color_min_weight)
     foreground = (weights[..., None] * colors.reshape(rays, -1, 3)).sum(1)
     return _Foreground(foreground, weights.sum(-1), weights, points, sdf.reshape(rays, -1),
@@ -142,19 +164,23 @@ def _foreground(fields: Fields, origins, directions, near, far, config: RenderCo
 
 def _sample_colors(fields: Fields, points, directions, gradients, features, weights: torch.Tensor,
                    min_weight: float) -> tuple[torch.Tensor, float]:
-    """Colours of the samples whose rendering weight exceeds `min_weight` (zero elsewhere), and the
-    fraction that was evaluated: empty space in front of a surface and what lies behind it are
-    skipped. A skipped sample would have added less than min_weight to its pixel; the gradient of
-    its weight then treats it as black, a bias of the same order."""
-    def colors_at(x, d, g, feature):
-        return fields.color(x, d, g / g.norm(dim=-1, keepdim=True).clamp_min(1e-6), feature)
-
-    if min_weight <= 0:
-        return colors_at(points, directions, gradients, features), 1.0
-    index = (weights > min_weight).nonzero().squeeze(1)
-    picked = colors_at(points[index], directions[index], gradients[index], features[index])
-    colors = torch.zeros(len(points), 3, device=points.device, dtype=picked.dtype).index_copy(0, index, picked)
-    return colors, len(index) / max(len(points), 1)
+    """Colours of the samples (points, ray by ray, of the rays `directions`) whose rendering weight
+    exceeds `min_weight` (zero elsewhere), and the fraction that was evaluated: empty space in front
+    of a surface and what lies behind it are skipped. A skipped sample would have added less than
+    min_weight to its pixel; the gradient of its weight then treats it as black, a bias of the same
+    order. Each ray's direction is encoded once, for all its samples."""
+    samples_per_ray = len(points) // max(len(directions), 1)
+    view = fields.color.view_encoding(directions)
+    index = (weights > min_weight).nonzero().squeeze(1) if min_weight > 0 else None
+    ray = torch.arange(len(points), device=points.device) // samples_per_ray if index is None else index // samples_per_ray
+    if index is not None:
+        points, gradients, features = points[index], gradients[index], features[index]
+    normals = gradients / gradients.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    picked = fields.color(points, None, normals, features, view=view[ray])
+    if index is None:
+        return picked, 1.0
+    colors = torch.zeros(len(weights), 3, device=picked.device, dtype=picked.dtype).index_copy(0, index, picked)
+    return colors, len(index) / max(len(weights), 1)
 
 
 def _background(fields: Fields, origins, directions, far, config: RenderConfig, generator) -> torch.Tensor:
@@ -165,7 +191,8 @@ def _background(fields: Fields, origins, directions, far, config: RenderConfig, 
     inverse = 1.0 - u * (1 - 1 / 30)  # 1 → 1/30, descending: distances grow
     t = far[:, None] / inverse
     points = origins[:, None] + directions[:, None] * t[..., None]
-    density, colors = fields.background(points.reshape(-1, 3), directions[:, None].expand_as(points).reshape(-1, 3))
+    view = fields.background.view_encoding(directions)[:, None].expand(rays, count, -1).reshape(rays * count, -1)
+    density, colors = fields.background(points.reshape(-1, 3), None, view=view)  # each ray's direction encoded once
     dists = torch.cat([t[:, 1:] - t[:, :-1], torch.full_like(t[:, :1], 1e3)], -1)
     alpha = 1 - torch.exp(-density.reshape(rays, count) * dists)
     weights = composite(alpha)

@@ -22,7 +22,7 @@ from capture2mesh.neural.config import TrainConfig
 from capture2mesh.neural.data import RayBank, View, load_views, split_views
 from capture2mesh.neural.fields import Fields
 from capture2mesh.neural.previews import normal_map, save_normal_map
-from capture2mesh.neural.rendering import render_rays
+from capture2mesh.neural.rendering import eikonal_loss, render_rays
 
 CHECKPOINT = "checkpoint.pt"
 
@@ -116,7 +116,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         out = render_rays(fields, origins, directions, config.render, anneal, generator)
 
         loss_rgb = (out.color - target).abs().mean()  # L1, as NeuS (eq. 2 uses L2; L1 is robuster)
-        loss_eik = ((out.gradients.norm(dim=-1) - 1) ** 2).mean()  # eq. 11
+        loss_eik = eikonal_loss(out.gradients, config.render.native)  # eq. 11
         loss = loss_rgb + config.w_eikonal * loss_eik
         terms = {"rgb": loss_rgb.item(), "eikonal": loss_eik.item(), "color_fraction": out.color_fraction}
         if out.laplacian is not None and config.w_curvature > 0:

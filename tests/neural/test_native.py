@@ -141,3 +141,48 @@ def test_the_first_order_sdf_gives_autograds_gradients_in_the_position_and_the_p
         results.append((sdf.detach(), *torch.autograd.grad(loss, [x, field.encoding.table, field.net[0].weight])))
     for mine, theirs in zip(*results):  # f, ∂/∂x, the table's and the first layer's gradients
         torch.testing.assert_close(mine, theirs, atol=1e-4, rtol=1e-4)
+
+
+@pytest.mark.parametrize("anneal, sharpness", [(0.0, 20.0), (0.4, 300.0), (1.0, 5000.0)])
+def test_compiled_rendering_weights_match_the_pytorch_path_forward_and_backward(anneal, sharpness):
+    from capture2mesh.neural.rendering import rendering_weights
+
+    assert native.load() is not None, native.load_error()
+    generator = torch.Generator().manual_seed(2)
+    rays, samples = 300, 37  # not a multiple of the kernel's 8-wide vectors
+    t = torch.sort(torch.rand(rays, samples, generator=generator), -1).values * 2
+    sdf = 1.0 - t + 0.1 * torch.randn(rays, samples, generator=generator)  # a surface crossed near t = 1
+    directions = torch.nn.functional.normalize(torch.randn(rays, 3, generator=generator), dim=-1)
+    gradients = torch.randn(rays, samples, 3, generator=generator)
+    gradients[::2, ::3] = directions[::2, None] * 1.01  # ray–normal cosines just past the cos-anneal's kinks…
+    gradients[1::2, ::3] = directions[1::2, None] * 0.99  # …and just before (at a kink itself rounding decides)
+    gradients[::2, 1::3] = -directions[::2, None] * 0.01
+    dists = torch.rand(rays, samples, generator=generator) * 0.1
+    upstream = torch.randn(rays, samples, generator=generator)
+    results = []
+    for compiled in (True, False):
+        f, g = sdf.reshape(-1).clone().requires_grad_(True), gradients.reshape(-1, 3).clone().requires_grad_(True)
+        log_s = torch.tensor(sharpness).log().requires_grad_(True)
+        weights = rendering_weights(f, g, directions, dists, log_s.exp(), anneal, native=compiled)
+        results.append((weights.detach(), *torch.autograd.grad((weights * upstream).sum(), [f, g, log_s])))
+    assert results[1][0].sum(-1).max() > 0.9  # the weights reach the surface: the comparison is not of zeros
+    for mine, theirs in zip(*results):  # w, ∂/∂f, ∂/∂∇f, ∂/∂log s
+        torch.testing.assert_close(mine, theirs, atol=2e-5 * theirs.abs().max().item(), rtol=1e-4)
+    with torch.no_grad():  # no backward to keep anything for
+        torch.testing.assert_close(rendering_weights(sdf.reshape(-1), gradients.reshape(-1, 3), directions, dists,
+                                                     torch.tensor(sharpness), anneal), results[0][0])
+
+
+def test_compiled_eikonal_term_matches_the_pytorch_path_forward_and_backward():
+    from capture2mesh.neural.rendering import eikonal_loss
+
+    gradients = torch.randn(50, 37, 3, generator=torch.Generator().manual_seed(4))
+    gradients[0, 0] = 0.0  # |∇f| = 0: the norm's gradient is taken as 0 there, as PyTorch's
+    results = []
+    for compiled in (True, False):
+        g = gradients.clone().requires_grad_(True)
+        loss = eikonal_loss(g, native=compiled)
+        results.append((loss.detach(), torch.autograd.grad(3.0 * loss, g)[0]))
+    torch.testing.assert_close(results[0][0], results[1][0])
+    torch.testing.assert_close(results[0][1], results[1][1])
+    assert results[1][1].abs().max() > 0

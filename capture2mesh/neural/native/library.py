@@ -1,4 +1,4 @@
-"""The compiled C kernels (grid.c, mlp.c): built once per machine with the system's C compiler into
+"""The compiled C kernels (grid.c, mlp.c, render.c): built once per machine with the system's C compiler into
 ~/.cache/capture2mesh (or $CAPTURE2MESH_CACHE), loaded with ctypes. Where no compiler is at hand,
 `load()` returns None and every caller takes its PyTorch path (same results, slower)."""
 
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-SOURCES = (Path(__file__).with_name("grid.c"), Path(__file__).with_name("mlp.c"))
+SOURCES = tuple(Path(__file__).with_name(name) for name in ("grid.c", "mlp.c", "render.c"))
 FLAGS = ("-O3", "-fPIC", "-shared", "-fopenmp", "-std=gnu99")
 TUNED = ("-march=native",)
 """Tried first: the kernels ran 10–20 % faster here with the CPU's own vector units. The library is cached
@@ -102,6 +102,12 @@ class Kernels:
             "relu_mlp_forward": (mlp + [pointer, pointer, pointer, count], count),
             "relu_mlp_backward": (mlp + [pointer] * 7 + [count], count),
             "relu_mlp_takes": ([count, count, count], count),
+            "neus_weights_forward": ([pointer] * 4 + [size, count, ctypes.c_float, ctypes.c_float, pointer, pointer,
+                                      count], None),
+            "neus_weights_backward": ([pointer] * 4 + [size, count, ctypes.c_float, ctypes.c_float] + [pointer] * 5
+                                      + [count], None),
+            "eikonal_forward": ([pointer, size, pointer, count], None),
+            "eikonal_backward": ([pointer, size, ctypes.c_float, pointer, count], None),
         }
         for name, (arguments, result) in signatures.items():
             getattr(library, name).argtypes = arguments
@@ -198,3 +204,44 @@ class Kernels:
     def takes_mlp(self, inputs: int, hidden: int, outputs: int) -> bool:
         """Whether mlp.c takes this shape (as built: hidden a multiple of 8 up to 256; inputs, outputs ≤ 64)."""
         return bool(self._library.relu_mlp_takes(inputs, hidden, outputs))
+
+    # NeuS rendering weights (render.c; rendering.py gives the math)
+    MAX_SAMPLES = 4096
+    """render.c holds one ray's α and T on the stack."""
+
+    def neus_weights_forward(self, sdf: torch.Tensor, gradients: torch.Tensor, directions: torch.Tensor,
+                             dists: torch.Tensor, inv_s: float, anneal: float,
+                             keep: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """w (rays × samples) from the samples' f and ∇f, the rays' directions and the sections' lengths,
+        and if `keep` the sections' sigmoids (rays × samples × 2), for the backward."""
+        weights = torch.empty_like(dists)
+        sigmoids = torch.empty((*dists.shape, 2), dtype=torch.float32) if keep else None
+        self._library.neus_weights_forward(_pointer(sdf), _pointer(gradients), _pointer(directions), _pointer(dists),
+                                           dists.shape[0], dists.shape[1], inv_s, anneal, _pointer(weights),
+                                           _pointer(sigmoids), torch.get_num_threads())
+        return weights, sigmoids
+
+    def neus_weights_backward(self, sdf: torch.Tensor, gradients: torch.Tensor, directions: torch.Tensor,
+                              dists: torch.Tensor, inv_s: float, anneal: float, sigmoids: torch.Tensor,
+                              grad_weights: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """∂/∂f (rays × samples), ∂/∂∇f (rays × samples × 3) and ∂/∂s per ray, of Σ grad_weights · w."""
+        grad_sdf, grad_gradients = torch.empty_like(dists), torch.empty_like(gradients)
+        grad_inv_s = torch.empty(dists.shape[0], dtype=torch.float32)
+        self._library.neus_weights_backward(_pointer(sdf), _pointer(gradients), _pointer(directions), _pointer(dists),
+                                            dists.shape[0], dists.shape[1], inv_s, anneal, _pointer(sigmoids),
+                                            _pointer(grad_weights), _pointer(grad_sdf), _pointer(grad_gradients),
+                                            _pointer(grad_inv_s), torch.get_num_threads())
+        return grad_sdf, grad_gradients, grad_inv_s
+
+    def eikonal_forward(self, gradients: torch.Tensor) -> torch.Tensor:
+        """(|g| − 1)² per gradient (N) of gradients N × 3."""
+        squares = torch.empty(len(gradients), dtype=torch.float32)
+        self._library.eikonal_forward(_pointer(gradients), len(gradients), _pointer(squares), torch.get_num_threads())
+        return squares
+
+    def eikonal_backward(self, gradients: torch.Tensor, upstream: float) -> torch.Tensor:
+        """∂/∂g of upstream · Σ (|g| − 1)² (N × 3)."""
+        grad = torch.empty_like(gradients)
+        self._library.eikonal_backward(_pointer(gradients), len(gradients), upstream, _pointer(grad),
+                                       torch.get_num_threads())
+        return grad
