@@ -184,14 +184,18 @@ class BackgroundField(nn.Module):
         inputs = 4 + (self.position_encoding.output_dim - 3) + self.view_encoding.output_dim
         self.net = mlp(inputs, config.background_hidden, 2, 4, "relu")
 
-    def forward(self, x: torch.Tensor, directions: torch.Tensor | None,
-                view: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """`view`: the directions already encoded, in their place (as ColorField's)."""
+    def forward(self, x: torch.Tensor, directions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Density and colour at points x (N × 3) seen along `directions`: N × 3, one per point, or
+        R × 3 for points given ray by ray (N = R·k). The first layer is linear in its inputs, so the
+        direction's share of it is taken once per ray and added to each of the ray's samples."""
         radius = x.norm(dim=-1, keepdim=True).clamp_min(1.0)
         on_sphere = x / radius
-        encoded = torch.cat([on_sphere, 1.0 / radius, self.position_encoding(on_sphere)[:, 3:],
-                             self.view_encoding(directions) if view is None else view], dim=-1)
-        out = self.net(encoded)
+        position = torch.cat([on_sphere, 1.0 / radius, self.position_encoding(on_sphere)[:, 3:]], dim=-1)
+        first, split = self.net[0], position.shape[1]  # the first layer's inputs: position, then view
+        view = nn.functional.linear(self.view_encoding(directions), first.weight[:, split:])  # R × hidden
+        hidden = nn.functional.linear(position, first.weight[:, :split], first.bias)
+        hidden = (hidden.reshape(len(view), -1, hidden.shape[1]) + view[:, None]).reshape(len(x), -1)
+        out = self.net[1:](hidden)
         return nn.functional.softplus(out[:, 0]), torch.sigmoid(out[:, 1:])
 
 

@@ -191,8 +191,7 @@ def _background(fields: Fields, origins, directions, far, config: RenderConfig, 
     inverse = 1.0 - u * (1 - 1 / 30)  # 1 → 1/30, descending: distances grow
     t = far[:, None] / inverse
     points = origins[:, None] + directions[:, None] * t[..., None]
-    view = fields.background.view_encoding(directions)[:, None].expand(rays, count, -1).reshape(rays * count, -1)
-    density, colors = fields.background(points.reshape(-1, 3), None, view=view)  # each ray's direction encoded once
+    density, colors = fields.background(points.reshape(-1, 3), directions)  # the points ray by ray
     dists = torch.cat([t[:, 1:] - t[:, :-1], torch.full_like(t[:, :1], 1e3)], -1)
     alpha = 1 - torch.exp(-density.reshape(rays, count) * dists)
     weights = composite(alpha)

@@ -281,6 +281,18 @@ def test_a_one_sided_chamfer_lets_no_target_drag_points_to_itself():
     assert one_sided.item() < 1e-6 < both.item()  # only the far target's pull on the nearest point counted
 
 
+def test_the_background_takes_one_direction_per_ray_as_the_same_direction_per_point():
+    torch.manual_seed(0)
+    fields = Fields(FieldConfig(grid=GridConfig(levels=2, log2_table=10, max_resolution=8)))
+    directions = torch.nn.functional.normalize(torch.randn(50, 3), dim=-1)
+    points = torch.randn(50, 7, 3) * 3  # 7 samples per ray, ray by ray
+    per_ray = fields.background(points.reshape(-1, 3), directions)
+    per_point = fields.background(points.reshape(-1, 3), directions[:, None].expand(50, 7, 3).reshape(-1, 3))
+    for mine, theirs in zip(per_ray, per_point):  # density, colour
+        torch.testing.assert_close(mine, theirs)
+    assert per_ray[1][:7].std(0).max() > 0 and (per_point[1][0] != per_point[1][7]).any()  # varies along and across rays
+
+
 def test_colours_are_skipped_only_where_a_sample_adds_almost_nothing():
     torch.manual_seed(0)
     fields = Fields(FieldConfig(grid=GridConfig(levels=4, log2_table=12, max_resolution=32)))
