@@ -194,7 +194,8 @@ class BackgroundField(nn.Module):
         first, split = self.net[0], position.shape[1]  # the first layer's inputs: position, then view
         view = nn.functional.linear(self.view_encoding(directions), first.weight[:, split:])  # R × hidden
         hidden = nn.functional.linear(position, first.weight[:, :split], first.bias)
-        hidden = (hidden.reshape(len(view), -1, hidden.shape[1]) + view[:, None]).reshape(len(x), -1)
+        width = hidden.shape[1]
+        hidden = (hidden.reshape(len(view), len(x) // max(len(view), 1), width) + view[:, None]).reshape(len(x), width)
         out = self.net[1:](hidden)
         return nn.functional.softplus(out[:, 0]), torch.sigmoid(out[:, 1:])
 
