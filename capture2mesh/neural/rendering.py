@@ -64,7 +64,7 @@ def rendering_weights(sdf: torch.Tensor, gradients: torch.Tensor, directions: to
     cut into sections `dists` (rays × samples). On the CPU one compiled pass per ray (native/render.c)
     where it can, else the PyTorch ops below."""
     kernel = native_library.load() if native and sdf.device.type == "cpu" else None
-    if native_render.serves(kernel, sdf, directions, dists):
+    if native_render.serves(kernel, sdf, gradients, directions, dists):
         return native_render.NeusWeights.apply(sdf, gradients, directions, dists, inv_s, float(cos_anneal), kernel)
     rays = len(dists)
     true_cos = (directions[:, None, :] * gradients.reshape(rays, -1, 3)).sum(-1).reshape(-1)

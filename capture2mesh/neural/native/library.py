@@ -207,7 +207,7 @@ class Kernels:
 
     # NeuS rendering weights (render.c; rendering.py gives the math)
     MAX_SAMPLES = 4096
-    """render.c holds one ray's α and T on the stack."""
+    """render.c holds two floats per sample of one ray on the stack (σ's, or α's ratio and T)."""
 
     def neus_weights_forward(self, sdf: torch.Tensor, gradients: torch.Tensor, directions: torch.Tensor,
                              dists: torch.Tensor, inv_s: float, anneal: float,

@@ -49,7 +49,9 @@ class EikonalLoss(torch.autograd.Function):
         return ctx.kernel.eikonal_backward(gradients, float(upstream) / max(len(gradients), 1)), None
 
 
-def serves(kernel: Kernels | None, sdf: torch.Tensor, directions: torch.Tensor, dists: torch.Tensor) -> bool:
+def serves(kernel: Kernels | None, sdf: torch.Tensor, gradients: torch.Tensor, directions: torch.Tensor,
+           dists: torch.Tensor) -> bool:
     """Whether the kernel takes these: CPU float32, constant directions and lengths, few enough samples."""
-    return (kernel is not None and sdf.device.type == "cpu" and sdf.dtype == torch.float32
+    tensors = (sdf, gradients, directions, dists)
+    return (kernel is not None and all(t.device.type == "cpu" and t.dtype == torch.float32 for t in tensors)
             and not directions.requires_grad and not dists.requires_grad and dists.shape[1] <= Kernels.MAX_SAMPLES)
