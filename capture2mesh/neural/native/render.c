@@ -32,7 +32,7 @@ static inline v8 splat(float s) { return (v8){s, s, s, s, s, s, s, s}; }
 static inline v8 select(v8i mask, v8 yes, v8 no) { return (v8)((mask & (v8i)yes) | (~mask & (v8i)no)); }
 
 /* σ(x) = 1 / (1 + e^−x), 8 at a time, e^y for |y| ≤ 86 (clamped): y = m ln 2 + r with m an integer
- * and |r| ≤ ln2 / 2, e^r by its Taylor series to r⁷ (relative error < 1e-8 there), 2^m built in
+ * and |r| ≤ ln2 / 2, e^r by its Taylor series to r⁷ (truncated: relative error < 1e-8 there), 2^m built in
  * the exponent bits. libm's expf is one call per value, which no loop vectorizes. */
 static inline v8 sigmoid8(v8 x) {
     const v8 low = splat(-86.0f), high = splat(86.0f), shifter = splat(12582912.0f); /* 1.5 · 2^23 */
@@ -56,6 +56,10 @@ static inline v8 sigmoid8(v8 x) {
 /* max(x, 0) and clamp(x, 0, 1) as selects: libm's fmaxf is a call here, which no loop vectorizes. */
 static inline float relu(float x) { return x > 0.0f ? x : 0.0f; }
 static inline float clamp01(float x) { return x < 0.0f ? 0.0f : (x > 1.0f ? 1.0f : x); }
+
+/* α before its clamp to [0, 1] (eq. 3), from the section's two sigmoids: forward and backward take
+ * it alike, so that both see the same clamp. */
+static inline float opacity_ratio(float p, float n) { return (p - n + EPS_ALPHA) / (p + EPS_ALPHA); }
 
 static inline float ray_cos(const float *d, const float *g, float anneal, float *t) {
     *t = d[0] * g[0] + d[1] * g[1] + d[2] * g[2];
@@ -86,7 +90,7 @@ void neus_weights_forward(const float *sdf, const float *grad, const float *dirs
         }
         float transmittance = 1.0f;
         for (int k = 0; k < samples; k++) {
-            float alpha = clamp01((p[k] - n[k] + EPS_ALPHA) / (p[k] + EPS_ALPHA));
+            float alpha = clamp01(opacity_ratio(p[k], n[k]));
             weights[first + k] = alpha * transmittance;
             transmittance *= (1.0f - alpha) + EPS_TRANSMITTANCE;
             if (sigmoids) sigmoids[2 * (first + k)] = p[k], sigmoids[2 * (first + k) + 1] = n[k];
@@ -95,8 +99,8 @@ void neus_weights_forward(const float *sdf, const float *grad, const float *dirs
 }
 
 /* grad_weights and the forward's sigmoids in; grad_sdf (rays × samples), grad_grad (rays × samples
- * × 3), grad_inv_s (rays) out. samples ≤ 4096 (the caller checks): α and T of one ray are held on
- * the stack. */
+ * × 3), grad_inv_s (rays) out. samples ≤ 4096 (the caller checks): α's unclamped ratio and T of
+ * one ray are held on the stack. */
 void neus_weights_backward(const float *sdf, const float *grad, const float *dirs, const float *dists, int64_t rays,
                            int samples, float inv_s, float anneal, const float *sigmoids, const float *grad_weights,
                            float *grad_sdf, float *grad_grad, float *grad_inv_s, int threads) {
@@ -107,7 +111,7 @@ void neus_weights_backward(const float *sdf, const float *grad, const float *dir
         float ratio[samples], transmittance[samples];
         float carried = 1.0f;
         for (int k = 0; k < samples; k++) {
-            ratio[k] = (pn[2 * k] - pn[2 * k + 1] + EPS_ALPHA) / (pn[2 * k] + EPS_ALPHA);
+            ratio[k] = opacity_ratio(pn[2 * k], pn[2 * k + 1]);
             transmittance[k] = carried;
             carried *= (1.0f - clamp01(ratio[k])) + EPS_TRANSMITTANCE;
         }
