@@ -10,7 +10,7 @@ the date. Measures what exists today:
 - Debian's COLMAP 3.8 CLI on the same frames, side by side with our poses stage;
 - quality.py: plain backbone vs Hi-NeuS on the example, duck, bunny and DTU 24/37 (the paper's
   Table 1 columns), with training speed, held-out PSNR, peak memory, exported-mesh Noise%;
-- throughput.py: training samples/s of both methods from interleaved short runs (medians).
+- throughput.py: training samples/s of both methods from short runs in lockstep (medians).
 
 `--scene bunny [--scene duck] [--seed 1]` runs only those scenes' plain-vs-Hi-NeuS rows (about
 5 min per synthetic scene on an Intel AMX machine, 8–12 on an AMD EPYC one) and writes
@@ -103,7 +103,7 @@ def main() -> None:
     parser.add_argument("--throughput", type=Path, metavar="CAPTURE",
                         help="Only the training-throughput rows, on this normalize stage folder.")
     parser.add_argument("--baseline", type=Path, metavar="CHECKOUT",
-                        help="With --throughput: this tree against another checkout, in alternating pairs of runs.")
+                        help="With --throughput: this tree against another checkout, the two trainings in lockstep.")
     parser.add_argument("--scene", action="append", choices=quality.CHOICES, metavar="SCENE",
                         help="Only the plain-vs-Hi-NeuS rows of this scene (repeatable): "
                              + ", ".join(quality.CHOICES) + f" ({', '.join(quality.OPT_IN)}: only when named).")

@@ -148,14 +148,18 @@ def pull(points: torch.Tensor, sdf: torch.Tensor, gradients: torch.Tensor, detac
     return points - sdf[:, None] * direction
 
 
-def nearest(a: torch.Tensor, b: torch.Tensor, chunk: int = 1024) -> torch.Tensor:
-    """For each point of a, the squared distance to its nearest point of b (chunked). The match is
-    found without gradients, as the least |b|² − 2 a·b (|a − b|² less |a|², the same in a row: one
-    product, no square root; half cdist's time for 1024 × 1024 here); the distance to it is then
-    computed exactly and differentiable in both. A row-wise argmin: over rows it was 10× slower."""
+def nearest(a: torch.Tensor, b: torch.Tensor, compiled: bool = True, chunk: int = 1024) -> torch.Tensor:
+    """For each point of a, the squared distance to its nearest point of b. The match is found
+    without gradients (on the CPU by the compiled kernel unless `compiled` is false; else as the
+    least |b|² − 2 a·b over chunks of a: |a − b|² less |a|², the same in a row, one product and no
+    square root); the distance to it is then computed exactly and differentiable in both."""
     with torch.no_grad():
-        squared_b = (b * b).sum(-1)[None]
-        match = torch.cat([torch.addmm(squared_b, part, b.t(), alpha=-2).argmin(dim=1) for part in a.split(chunk)])
+        kernel = native.load() if compiled and a.device.type == "cpu" else None
+        if kernel is not None:
+            match = kernel.nearest_index(a.detach().float().contiguous(), b.detach().float().contiguous())
+        else:
+            squared_b = (b * b).sum(-1)[None]
+            match = torch.cat([torch.addmm(squared_b, part, b.t(), alpha=-2).argmin(dim=1) for part in a.split(chunk)])
     return ((a - b[match]) ** 2).sum(-1)
 
 

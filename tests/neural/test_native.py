@@ -186,3 +186,11 @@ def test_compiled_eikonal_term_matches_the_pytorch_path_forward_and_backward():
     torch.testing.assert_close(results[0][0], results[1][0])
     torch.testing.assert_close(results[0][1], results[1][1])
     assert results[1][1].abs().max() > 0
+
+
+def test_the_nearest_kernel_gives_ties_to_the_first_point():
+    kernel = native.load()
+    assert kernel is not None, native.load_error()
+    b = torch.tensor([[1.0, 0, 0], [0, 1.0, 0], [-1.0, 0, 0]] * 5)  # 15 points: each distance three times
+    a = torch.tensor([[0.0, 0, 0], [0.0, 2, 0], [-2.0, 0, 0]])
+    assert kernel.nearest_index(a, b).tolist() == [0, 1, 2]  # as torch.argmin

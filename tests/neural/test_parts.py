@@ -10,6 +10,7 @@ from capture2mesh.neural import hi_neus
 from capture2mesh.neural.config import FieldConfig, GridConfig, HiNeusConfig, RenderConfig
 from capture2mesh.neural.encodings import GridEncoding
 from capture2mesh.neural.fields import ColorField, Fields, SDFField
+from capture2mesh.neural.native import library as native
 from capture2mesh.neural.rendering import _background, composite, neus_alpha, render_rays, sphere_interval
 
 
@@ -252,12 +253,16 @@ def test_the_support_hinge_spares_points_in_weighted_cells_and_pulls_the_rest_al
     assert hinged.item() < 0.25 * pulled_up.item()
 
 
-def test_nearest_matches_brute_force_across_chunks():
+@pytest.mark.parametrize("compiled", [False, True], ids=["pytorch", "kernel"])
+def test_nearest_matches_brute_force(compiled):
+    assert not compiled or native.load() is not None, native.load_error()
     generator = torch.Generator().manual_seed(0)
-    a, b = torch.rand(37, 3, generator=generator), torch.rand(23, 3, generator=generator)
+    a, b = torch.rand(37, 3, generator=generator), torch.rand(23, 3, generator=generator)  # 23: not a multiple of 8
+    a[5] = b[11]  # an exact hit
     squared = ((a[:, None] - b[None]) ** 2).sum(-1)
-    torch.testing.assert_close(hi_neus.nearest(a, b, chunk=8), squared.min(1).values)  # five chunks of a
-    torch.testing.assert_close(hi_neus.nearest(b, a, chunk=8), squared.min(0).values)
+    torch.testing.assert_close(hi_neus.nearest(a, b, compiled, chunk=8), squared.min(1).values)  # five chunks of a
+    torch.testing.assert_close(hi_neus.nearest(b, a, compiled, chunk=8), squared.min(0).values)
+    assert hi_neus.nearest(a, b, compiled)[5] == 0.0
 
 
 def test_a_bfloat16_colour_network_gives_the_float32_colours_to_a_fraction_of_a_grey_level():

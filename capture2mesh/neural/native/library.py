@@ -1,4 +1,4 @@
-"""The compiled C kernels (grid.c, mlp.c, render.c): built once per machine with the system's C compiler into
+"""The compiled C kernels (grid.c, mlp.c, render.c, nearest.c): built once per machine with the system's C compiler into
 ~/.cache/capture2mesh (or $CAPTURE2MESH_CACHE), loaded with ctypes. Where no compiler is at hand,
 `load()` returns None and every caller takes its PyTorch path (same results, slower)."""
 
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-SOURCES = tuple(Path(__file__).with_name(name) for name in ("grid.c", "mlp.c", "render.c"))
+SOURCES = tuple(Path(__file__).with_name(name) for name in ("grid.c", "mlp.c", "render.c", "nearest.c"))
 FLAGS = ("-O3", "-fPIC", "-shared", "-fopenmp", "-std=gnu99")
 TUNED = ("-march=native",)
 """Tried first: the kernels ran 10–20 % faster here with the CPU's own vector units. The library is cached
@@ -108,6 +108,7 @@ class Kernels:
                                       + [count], None),
             "eikonal_forward": ([pointer, size, pointer, count], None),
             "eikonal_backward": ([pointer, size, ctypes.c_float, pointer, count], None),
+            "nearest_index": ([pointer, size, pointer, size, pointer, count], count),
         }
         for name, (arguments, result) in signatures.items():
             getattr(library, name).argtypes = arguments
@@ -245,3 +246,12 @@ class Kernels:
         self._library.eikonal_backward(_pointer(gradients), len(gradients), upstream, _pointer(grad),
                                        torch.get_num_threads())
         return grad
+
+    # Nearest neighbours for L_geo (nearest.c)
+    def nearest_index(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """For each point of a (N × 3), the index (int64) of its nearest point of b (M × 3, M ≥ 1)."""
+        index = torch.empty(len(a), dtype=torch.int64)
+        if not self._library.nearest_index(_pointer(a), len(a), _pointer(b), len(b), _pointer(index),
+                                           torch.get_num_threads()):
+            raise MemoryError("nearest_index: no memory for the copy of b")
+        return index
