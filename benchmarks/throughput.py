@@ -98,28 +98,20 @@ def paired_rows(capture: Path, baseline: Path, steps: int = 200, repeats: int = 
     script, here, there = Path(__file__).resolve(), None, baseline.resolve()
     if not (there / "capture2mesh" / "neural" / "train.py").is_file():
         raise SystemExit(f"{there} is not a checkout of this repository (--baseline takes one, e.g. a git worktree)")
-    samples = _samples_per_step()
     rows = []
     for hi_neus in (False, True):
         pairs = []
         for repeat in range(repeats):
             order = (here, there) if repeat % 2 == 0 else (there, here)
             results = dict(zip(order, _lockstep([_command(script, capture, steps, hi_neus, turn, code) for code in order])))
-            pairs.append((results[here]["step_ms"], results[there]["step_ms"]))
+            pairs.append((results[here], results[there]))
         rows.append({"benchmark": f"throughput against {baseline}: {'Hi-NeuS' if hi_neus else 'plain'} (ngp)",
-                     "seconds": None, "ratio": round(statistics.median(b / a for a, b in pairs), 3),
-                     "step_ms": [a for a, _ in pairs], "baseline_step_ms": [b for _, b in pairs],
-                     "samples_per_s": [round(samples / a * 1000) for a, _ in pairs],
+                     "seconds": None, "ratio": round(statistics.median(b["step_ms"] / a["step_ms"] for a, b in pairs), 3),
+                     "step_ms": [a["step_ms"] for a, _ in pairs], "baseline_step_ms": [b["step_ms"] for _, b in pairs],
+                     "samples_per_s": [a["samples_per_s"] for a, _ in pairs],
                      "how": f"{repeats} lockstep runs of {steps} steps ({turn} steps a turn, first mover alternating); "
                             "ratio = median of baseline step / this step"})
     return rows
-
-
-def _samples_per_step() -> int:
-    from stages.train import TrainParams
-
-    params = TrainParams()
-    return params.rays_per_step * (params.coarse_samples + params.fine_samples)
 
 
 def _command(script: Path, capture: Path, steps: int, hi_neus: bool, turn: int = 0, code: Path | None = None) -> list[str]:
