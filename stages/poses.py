@@ -26,8 +26,10 @@ class PosesParams:
     min_init_inliers: int = setting(50, "Inliers needed for the initial frame pair (COLMAP's default: 100).")
     min_registered: float = setting(0.4, "Fail when fewer than this fraction of frames get a pose.")
     warn_registered: float = setting(0.8, "Warn when fewer than this fraction of frames get a pose.")
-    seed: int = setting(0, "Random seed of the mapper (reproducible poses).")
-    threads: int = runtime(-1, "COLMAP threads (-1 = all cores).")
+    seed: int = setting(0, "Random seed of the mapper.")
+    threads: int = runtime(-1, "COLMAP threads (-1 = all cores). Only 1 gives the same poses on every run of a video "
+                               "(on the example: SIFT extraction 23 s instead of 12 s on 2 cores); with more, each run's "
+                               "poses differ slightly, and so do the meshes trained on them.")
 
 
 class PosesStage(Stage):
