@@ -45,6 +45,10 @@ def _one_run(capture: Path, steps: int, hi_neus: bool, turn: int = 0) -> dict:
                      log_every=10 ** 9)
     times, last = [], [time.perf_counter()]
 
+    def wait_for_turn() -> None:
+        print("@@ready", flush=True)
+        sys.stdin.readline()
+
     def on_step(step: int, terms: dict) -> None:
         now = time.perf_counter()
         times.append(now - last[0])
@@ -52,10 +56,6 @@ def _one_run(capture: Path, steps: int, hi_neus: bool, turn: int = 0) -> dict:
         if turn and (step + 1) % turn == 0 and step + 1 < steps:
             wait_for_turn()
             last[0] = time.perf_counter()
-
-    def wait_for_turn() -> None:
-        print("@@ready", flush=True)
-        sys.stdin.readline()
 
     if turn:
         wait_for_turn()
@@ -95,7 +95,7 @@ def paired_rows(capture: Path, baseline: Path, steps: int = 200, repeats: int = 
     capture2mesh and stages, so a baseline must have this loop's entry points (`train`,
     `train_config`, `TrainParams`). The figure is the median over `repeats` such runs (which one
     moves first alternates) of baseline step / this step."""
-    script, here, there = Path(__file__).resolve(), None, baseline.resolve()
+    script, here, there = Path(__file__).resolve(), None, baseline.resolve()  # here: no --code, this checkout
     if not (there / "capture2mesh" / "neural" / "train.py").is_file():
         raise SystemExit(f"{there} is not a checkout of this repository (--baseline takes one, e.g. a git worktree)")
     rows = []
