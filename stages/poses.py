@@ -27,14 +27,17 @@ class PosesParams:
     min_registered: float = setting(0.4, "Fail when fewer than this fraction of frames get a pose.")
     warn_registered: float = setting(0.8, "Warn when fewer than this fraction of frames get a pose.")
     seed: int = setting(0, "Random seed of the mapper.")
-    threads: int = runtime(-1, "COLMAP threads (-1 = all cores). Only 1 gives the same poses on every run of a video "
-                               "(on the example: SIFT extraction 23 s instead of 12 s on 2 cores); with more, each run's "
-                               "poses differ slightly, and so do the meshes trained on them.")
+    reproducible: bool = setting(
+        True, "Match, verify and map on one thread (SIFT extraction still on all): the same poses on every run, "
+              "whatever the thread count. False runs them on `threads` too, faster on many cores, but a few frame "
+              "pairs' RANSAC inliers then change from run to run, and with them the poses and the meshes trained on "
+              "them (example: matching 2.6 s on 2 threads, 3.2 s on one).")
+    threads: int = runtime(-1, "COLMAP threads (-1 = all cores); with `reproducible`, they change no pose.")
 
 
 class PosesStage(Stage):
     name = "poses"
-    version = "3"
+    version = "4"
     summary = "Estimate camera poses with COLMAP; keep the largest model; undistort."
     Params = PosesParams
     inputs = ("frames",)
@@ -56,7 +59,7 @@ class PosesStage(Stage):
             exhaustive_below=params.exhaustive_below, max_features=params.max_features,
             domain_size_pooling=params.domain_size_pooling, min_pose_inliers=params.min_pose_inliers,
             min_init_inliers=params.min_init_inliers,
-            threads=params.threads, seed=params.seed,
+            threads=params.threads, reproducible=params.reproducible, seed=params.seed,
         )
         scratch = ctx.out / ".scratch"
         with ctx.progress("registering frames", len(names)) as bar:

@@ -35,7 +35,7 @@ def run_to_normalize(source: Path, work: Path) -> dict:
     return {row["stage"]: row for row in status["stages"]}
 
 
-def test_example_capture_is_posed_exactly_and_normalized_around_the_object(default_example, tmp_path):
+def test_example_capture_is_posed_exactly_repeatably_and_normalized_around_the_object(default_example, tmp_path):
     stages = run_to_normalize(default_example / "video.mp4", tmp_path / "work")
     poses = stages["poses"]["figures"]
     assert poses["registered"] == poses["total"] == stages["frames"]["figures"]["kept"] >= 55
@@ -56,6 +56,15 @@ def test_example_capture_is_posed_exactly_and_normalized_around_the_object(defau
     second = runner.invoke(app, ["run", str(default_example / "video.mp4"), "--work", str(tmp_path / "work"),
                                  "--until", "normalize"])
     assert second.exit_code == 0 and second.output.count("cached") == 3
+
+    # COLMAP again, on one thread instead of all: the very same poses, so nothing after it re-runs.
+    posed = Path(stages["poses"]["folder"])
+    before = {name: (posed / name).read_bytes() for name in ("poses.json", "points.npz")}
+    again = runner.invoke(app, ["run", str(default_example / "video.mp4"), "--work", str(tmp_path / "work"),
+                                "--until", "normalize", "--force", "poses", "--set", "poses.threads=1"])
+    assert again.exit_code == 0, again.output
+    assert {name: (posed / name).read_bytes() for name in before} == before
+    assert again.output.count("cached") == 2  # frames and normalize
 
 
 def test_example_capture_becomes_a_glb(default_example, tmp_path):

@@ -37,7 +37,17 @@ class SfmOptions:
     exhaustive_retry_max: int = 200
     """…when they have at most this many frames (exhaustive matching grows with the square)."""
     threads: int = -1
+    reproducible: bool = True
+    """Matching (with its RANSAC verification) and mapping on one thread, extraction on `threads`:
+    the same poses on every run, whatever the thread count. Verified on several threads, a few
+    pairs' inliers change from run to run (2 of the example's 361 in one of 3 runs), and the poses
+    with them."""
     seed: int = 0
+
+    @property
+    def solver_threads(self) -> int:
+        """Threads for matching and mapping."""
+        return 1 if self.reproducible else self.threads
 
 
 @dataclass
@@ -74,19 +84,27 @@ def reconstruct(images: Path, names: list[str], work: Path, options: SfmOptions,
     extraction.num_threads = options.threads
     extraction.sift.max_num_features = options.max_features
     extraction.sift.domain_size_pooling = options.domain_size_pooling
+    # Images enter the database one by one in `names` order first, so each gets the same id on
+    # every run: extraction alone writes them as its threads finish, and the mapper's result
+    # depends on the ids (on the example two threaded runs swapped ids 3 and 4, keypoints equal).
+    pycolmap.Database.open(database).close()
+    pycolmap.import_images(database, images, camera_mode=pycolmap.CameraMode.SINGLE, image_names=names,
+                           options=reader)
     pycolmap.extract_features(database, images, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
                               reader_options=reader, extraction_options=extraction,
                               device=pycolmap.Device.auto)
     timings["extract_s"] = time.perf_counter() - start
 
     matching = pycolmap.FeatureMatchingOptions()
-    matching.num_threads = options.threads
+    matching.num_threads = options.solver_threads
+    verification = _verification(options.seed)
     start = time.perf_counter()
     exhaustive = not options.ordered and len(names) < options.exhaustive_below
     if exhaustive:
-        pycolmap.match_exhaustive(database, matching_options=matching, device=pycolmap.Device.auto)
+        pycolmap.match_exhaustive(database, matching_options=matching, verification_options=verification,
+                                  device=pycolmap.Device.auto)
     else:
-        _match_sequential_with_loop(database, names, work, matching, options)
+        _match_sequential_with_loop(database, names, work, matching, verification, options)
     timings["match_s"] = time.perf_counter() - start
     models = _map(database, images, work / "sparse", options, on_registered, timings)
     strategy = "exhaustive" if exhaustive else "sequential+loop"
@@ -94,7 +112,8 @@ def reconstruct(images: Path, names: list[str], work: Path, options: SfmOptions,
             _largest(models) < options.retry_below * len(names):
         # The order did not hold (frames jump around): match every pair too and map again.
         start = time.perf_counter()
-        pycolmap.match_exhaustive(database, matching_options=matching, device=pycolmap.Device.auto)
+        pycolmap.match_exhaustive(database, matching_options=matching, verification_options=verification,
+                                  device=pycolmap.Device.auto)
         timings["match_retry_s"] = time.perf_counter() - start
         models = _map(database, images, work / "sparse_retry", options, on_registered, timings)
         strategy = "sequential+loop, then exhaustive"
@@ -106,16 +125,25 @@ def reconstruct(images: Path, names: list[str], work: Path, options: SfmOptions,
     return SfmResult(best, len(models), registered, unregistered, timings, strategy)
 
 
+def _verification(seed: int) -> pycolmap.TwoViewGeometryOptions:
+    """Two-view geometric verification whose RANSAC is seeded: unseeded (COLMAP's -1), each pair's
+    inliers depend on which thread verified it, and the poses differ from run to run."""
+    verification = pycolmap.TwoViewGeometryOptions()
+    verification.ransac.random_seed = seed
+    return verification
+
+
 def _largest(models: dict) -> int:
     return max((model.num_reg_images() for model in models.values()), default=0)
 
 
 def _match_sequential_with_loop(database: Path, names: list[str], work: Path,
-                                matching: pycolmap.FeatureMatchingOptions, options: SfmOptions) -> None:
+                                matching: pycolmap.FeatureMatchingOptions,
+                                verification: pycolmap.TwoViewGeometryOptions, options: SfmOptions) -> None:
     pairing = pycolmap.SequentialPairingOptions()
     pairing.overlap = options.overlap
     pycolmap.match_sequential(database, matching_options=matching, pairing_options=pairing,
-                              device=pycolmap.Device.auto)
+                              verification_options=verification, device=pycolmap.Device.auto)
     pairs = _loop_closure_pairs(names, options.loop_pairs)
     if pairs:
         pair_file = work / "loop_pairs.txt"
@@ -123,14 +151,14 @@ def _match_sequential_with_loop(database: Path, names: list[str], work: Path,
         imported = pycolmap.ImportedPairingOptions()
         imported.match_list_path = str(pair_file)
         pycolmap.match_image_pairs(database, matching_options=matching, pairing_options=imported,
-                                   device=pycolmap.Device.auto)
+                                   verification_options=verification, device=pycolmap.Device.auto)
 
 
 def _map(database: Path, images: Path, out: Path, options: SfmOptions,
          on_registered: Callable[[int], None] | None, timings: dict[str, float]) -> dict:
     start = time.perf_counter()
     pipeline = pycolmap.IncrementalPipelineOptions()
-    pipeline.num_threads = options.threads
+    pipeline.num_threads = options.solver_threads
     pipeline.random_seed = options.seed
     pipeline.mapper.abs_pose_min_num_inliers = options.min_pose_inliers
     pipeline.mapper.abs_pose_min_inlier_ratio = 0.15
