@@ -28,7 +28,7 @@ class FramesParams:
     dark: float = setting(20.0, "Mean grey level below which a frame is underexposed.")
     bright: float = setting(235.0, "Mean grey level above which a frame is overexposed.")
     max_clipped: float = setting(0.5, "Largest fraction of pure black/white pixels in a usable frame.")
-    threads: int = runtime(0, "OpenCV threads (0 = all cores).")
+    threads: int = runtime(0, "OpenCV threads (0: the run's --threads, else all cores).")
 
 
 class FramesStage(Stage):

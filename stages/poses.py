@@ -32,7 +32,8 @@ class PosesParams:
               "whatever the thread count. False runs them on `threads` too, faster on many cores, but a few frame "
               "pairs' RANSAC inliers then change from run to run, and with them the poses and the meshes trained on "
               "them (example: matching 2.6 s on 2 threads, 3.2 s on one).")
-    threads: int = runtime(-1, "COLMAP threads (-1 = all cores); with `reproducible`, they change no pose.")
+    threads: int = runtime(-1, "COLMAP threads (-1: the run's --threads, else all cores); with `reproducible`, "
+                               "they change no pose.")
 
 
 class PosesStage(Stage):
@@ -59,7 +60,8 @@ class PosesStage(Stage):
             exhaustive_below=params.exhaustive_below, max_features=params.max_features,
             domain_size_pooling=params.domain_size_pooling, min_pose_inliers=params.min_pose_inliers,
             min_init_inliers=params.min_init_inliers,
-            threads=params.threads, reproducible=params.reproducible, seed=params.seed,
+            threads=ctx.threads if params.threads == -1 and ctx.threads > 0 else params.threads,
+            reproducible=params.reproducible, seed=params.seed,
         )
         scratch = ctx.out / ".scratch"
         with ctx.progress("registering frames", len(names)) as bar:

@@ -113,7 +113,9 @@ class TrainParams:
     image_max_side: int = setting(320, "Training images are resized to this longest side.")
     seed: int = setting(0, "Random seed.")
     device: Literal["auto", "cpu", "cuda"] = runtime("auto", "auto: CUDA when available, else the CPU.")
-    threads: int = runtime(0, "CPU threads for torch (0 = all cores).")
+    threads: int = runtime(0, "CPU threads for torch (0: the run's --threads, else all cores). The same count repeats a "
+                              "training exactly; another gives an equally good but not identical model (the "
+                              "example at 450 steps: held-out PSNR 24.757 dB on one thread, 24.733 on two).")
 
 
 def train_config(params: TrainParams, native_bfloat16: bool = False) -> TrainConfig:

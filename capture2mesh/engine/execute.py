@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing
 import os
@@ -15,7 +16,7 @@ import time
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 from rich.console import Console
 
@@ -108,9 +109,32 @@ class _PeakRss:
 
 
 def _limit_threads(threads: int) -> None:
+    """For libraries that read their thread count when they start (a stage's child process)."""
     if threads > 0:
         for variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
             os.environ[variable] = str(threads)
+
+
+@contextlib.contextmanager
+def _threads_limited(threads: int) -> Iterator[None]:
+    """At most `threads` (0: no limit) for the stage run in this process: the variables above for
+    libraries it loads, and the thread pools of torch and OpenCV where they are loaded already
+    (they read the variables only when they start), set back afterwards, so that a stage that
+    sets its own count (train.threads) does not leave it to the next."""
+    _limit_threads(threads)
+    pools = [(module.get_num_threads, module.set_num_threads) for module in
+             (sys.modules.get("torch"),) if module is not None]
+    if (cv2 := sys.modules.get("cv2")) is not None:
+        pools.append((cv2.getNumThreads, cv2.setNumThreads))
+    before = [get() for get, _ in pools]
+    if threads > 0:
+        for _, set_count in pools:
+            set_count(threads)
+    try:
+        yield
+    finally:
+        for (_, set_count), count in zip(pools, before):
+            set_count(count)
 
 
 def _run_body(job: StageJob, out: Path, console: Console) -> dict[str, Any]:
@@ -124,7 +148,8 @@ def _run_body(job: StageJob, out: Path, console: Console) -> dict[str, Any]:
     logger.info("stage %s v%s, key %s", job.stage.name, job.stage.version, job.key)
     logger.info("parameters: %s", params_mod.as_dict(job.params))
     try:
-        figures = job.stage.run(ctx, job.params) or {}
+        with _threads_limited(job.threads):
+            figures = job.stage.run(ctx, job.params) or {}
         return {"ok": True, "figures": figures, "warnings": ctx.warnings}
     except UserFacingError as error:
         logger.error("%s", error.paragraph())
@@ -141,7 +166,6 @@ def _run_body(job: StageJob, out: Path, console: Console) -> dict[str, Any]:
 
 def _child_main(job: StageJob, out: Path, terminal_is_tty: bool, result_path: Path) -> None:
     """Entry point of an isolated stage's child process (spawned: a fresh interpreter)."""
-    _limit_threads(job.threads)
     terminal = os.fdopen(os.dup(1), "w", buffering=1)
     log_fd = os.open(out / LOG, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     os.dup2(log_fd, 1)  # C libraries (glog, COLMAP) write here: into the stage log

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,7 +42,8 @@ class Upper(Stage):
         if not text.strip():
             raise InputError("The source text is empty.", "Write something into it.")
         ctx.output("text.txt").write_text(text.upper() + params.suffix)
-        return {"chars": len(text), "note": params.note}
+        torch = sys.modules.get("torch")  # loaded by the test that asks: the thread pool the engine set
+        return {"chars": len(text), "note": params.note, "torch_threads": torch.get_num_threads() if torch else None}
 
 
 @dataclass(frozen=True)
