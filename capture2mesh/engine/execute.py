@@ -108,33 +108,36 @@ class _PeakRss:
         self.peak_kb = max(self.peak_kb, self._rss_kb())
 
 
-def _limit_threads(threads: int) -> None:
-    """For libraries that read their thread count when they start (a stage's child process)."""
-    if threads > 0:
-        for variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-            os.environ[variable] = str(threads)
+_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 @contextlib.contextmanager
 def _threads_limited(threads: int) -> Iterator[None]:
-    """At most `threads` (0: no limit) for the stage run in this process: the variables above for
-    libraries it loads, and the thread pools of torch and OpenCV where they are loaded already
-    (they read the variables only when they start), set back afterwards, so that a stage that
-    sets its own count (train.threads) does not leave it to the next."""
-    _limit_threads(threads)
-    pools = [(module.get_num_threads, module.set_num_threads) for module in
-             (sys.modules.get("torch"),) if module is not None]
+    """At most `threads` (0: no limit) while a stage runs: the variables above for the libraries it
+    loads (they read them when they start), and the thread pools of torch and OpenCV where this
+    process has loaded them already. All are set back afterwards, so that neither a stage that
+    sets its own count (train.threads) nor a limited run leaves it to what follows in the process;
+    a library first loaded by the stage keeps the count it started with."""
+    pools = []
+    if (torch := sys.modules.get("torch")) is not None:
+        pools.append((torch.get_num_threads, torch.set_num_threads))
     if (cv2 := sys.modules.get("cv2")) is not None:
         pools.append((cv2.getNumThreads, cv2.setNumThreads))
-    before = [get() for get, _ in pools]
+    counts, variables = [get() for get, _ in pools], {name: os.environ.get(name) for name in _THREAD_VARIABLES}
     if threads > 0:
+        os.environ.update(dict.fromkeys(_THREAD_VARIABLES, str(threads)))
         for _, set_count in pools:
             set_count(threads)
     try:
         yield
     finally:
-        for (_, set_count), count in zip(pools, before):
+        for (_, set_count), count in zip(pools, counts):
             set_count(count)
+        for name, value in variables.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
 
 
 def _run_body(job: StageJob, out: Path, console: Console) -> dict[str, Any]:

@@ -60,12 +60,12 @@ def test_non_invalidating_parameter_reruns_nothing(harness):
 def test_a_run_limits_the_thread_pools_of_loaded_libraries_and_sets_them_back(harness):
     import torch  # the toy stage reports torch's pool where the process has loaded torch
 
-    before = torch.get_num_threads()
+    before, variable = torch.get_num_threads(), os.environ.get("OMP_NUM_THREADS")
     torch.set_num_threads(2)
     try:
         _, outcomes = harness.run(threads=1)
         assert outcomes[0].manifest["figures"]["torch_threads"] == 1
-        assert torch.get_num_threads() == 2
+        assert torch.get_num_threads() == 2 and os.environ.get("OMP_NUM_THREADS") == variable
         _, outcomes = harness.run({"upper": {"note": "runs it again"}})
         assert outcomes[0].manifest["figures"]["torch_threads"] == 2  # threads 0: no limit
     finally:
