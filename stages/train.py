@@ -114,7 +114,7 @@ class TrainParams:
     seed: int = setting(0, "Random seed.")
     device: Literal["auto", "cpu", "cuda"] = runtime("auto", "auto: CUDA when available, else the CPU.")
     threads: int = runtime(0, "CPU threads for torch (0: the run's --threads, else all cores). The same count repeats a "
-                              "training exactly; another gives an equally good but not identical model (the "
+                              "training exactly; another gives a slightly different model (the "
                               "example at 450 steps: held-out PSNR 24.757 dB on one thread, 24.733 on two).")
 
 

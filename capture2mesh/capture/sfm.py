@@ -126,8 +126,8 @@ def reconstruct(images: Path, names: list[str], work: Path, options: SfmOptions,
 
 
 def _verification(seed: int) -> pycolmap.TwoViewGeometryOptions:
-    """Two-view geometric verification whose RANSAC is seeded: unseeded (COLMAP's -1), each pair's
-    inliers depend on which thread verified it, and the poses differ from run to run."""
+    """Two-view geometric verification with its RANSAC seeded (COLMAP's default, -1, is unseeded).
+    Threaded verification still varies with the threads' timing: see SfmOptions.reproducible."""
     verification = pycolmap.TwoViewGeometryOptions()
     verification.ransac.random_seed = seed
     return verification
