@@ -45,7 +45,7 @@ from capture2mesh.engine.runner import RunOptions, RunRecord, run_pipeline  # no
 from capture2mesh.synthetic.render import ExampleSpec, render_example  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+SHARED = quality.SHARED
 
 
 def _commit(checkout: Path | None = None) -> str:
@@ -114,6 +114,10 @@ def main() -> None:
     commit = _commit()  # at the start: the code that runs, even if the tree moves on meanwhile
     if args.baseline and not args.throughput:
         parser.error("--baseline applies to --throughput runs only")
+    if not args.throughput and not SHARED.exists():  # e.g. a worktree elsewhere: the rows go missing, not red
+        Console(stderr=True).print(f"[yellow]warning:[/] {SHARED} is missing, so the watch photos, the duck, the "
+                                   "bunny and DTU are skipped: the shared data must lie beside the checkout "
+                                   "(link it there).")
     if args.throughput:
         rows = throughput.paired_rows(args.throughput, args.baseline) if args.baseline else \
             throughput.throughput_rows(args.throughput)
