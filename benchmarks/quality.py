@@ -10,6 +10,7 @@ scenes, also on the cleaned, exported mesh (mask-free object isolation).
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -25,7 +26,8 @@ from capture2mesh.evaluation.metrics import cull_by_visual_hull
 from capture2mesh.evaluation.synthetic import grade
 from capture2mesh.synthetic.render import ExampleSpec, render_example
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+SHARED = Path(os.environ.get("CAPTURE2MESH_SHARED") or Path(__file__).resolve().parents[1].parent / "shared") / "data"
+"""The shared data: `../shared/data` beside the checkout, or under $CAPTURE2MESH_SHARED (e.g. for a worktree elsewhere)."""
 MESHES = {"duck": (SHARED / "meshes" / "duck" / "duck.obj", "y"),
           "bunny": (SHARED / "meshes" / "bunny" / "StanfordBunny.ply", "z"),
           "bunny-side": (SHARED / "meshes" / "bunny" / "StanfordBunny.ply", "y")}

@@ -114,10 +114,11 @@ def main() -> None:
     commit = _commit()  # at the start: the code that runs, even if the tree moves on meanwhile
     if args.baseline and not args.throughput:
         parser.error("--baseline applies to --throughput runs only")
-    if not args.throughput and not SHARED.exists():  # e.g. a worktree elsewhere: the rows go missing, not red
+    needs_shared = not (args.throughput or args.quick or (args.scene and set(args.scene) <= {"example"}))
+    if needs_shared and not SHARED.exists():  # e.g. a worktree elsewhere: the rows go missing, not red
         Console(stderr=True).print(f"[yellow]warning:[/] {SHARED} is missing, so the watch photos, the duck, the "
-                                   "bunny and DTU are skipped: the shared data must lie beside the checkout "
-                                   "(link it there).")
+                                   "bunny and DTU are skipped: the shared data must lie beside the checkout, "
+                                   "or set CAPTURE2MESH_SHARED to the folder that holds data/.")
     if args.throughput:
         rows = throughput.paired_rows(args.throughput, args.baseline) if args.baseline else \
             throughput.throughput_rows(args.throughput)

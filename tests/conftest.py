@@ -1,10 +1,12 @@
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+SHARED = Path(os.environ.get("CAPTURE2MESH_SHARED") or Path(__file__).resolve().parents[1].parent / "shared")
+"""The shared data folder: `../shared` beside the checkout, or $CAPTURE2MESH_SHARED."""
 
 
 @pytest.fixture(scope="session")
@@ -20,5 +22,5 @@ def tiny_example(tmp_path_factory) -> Path:
 def requires_shared(relative: str) -> Path:
     path = SHARED / relative
     if not path.exists():
-        pytest.skip(f"needs ../shared/{relative} (the shared data folder is absent)")
+        pytest.skip(f"needs {path} (the shared data folder is absent; set CAPTURE2MESH_SHARED to where it lies)")
     return path
