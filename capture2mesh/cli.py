@@ -165,7 +165,7 @@ def run(
     until: Optional[str] = typer.Option(None, "--until", help="Stop after this stage."),
     from_stage: Optional[str] = typer.Option(None, "--from", help="Recompute this stage and every stage after it."),
     force: List[str] = typer.Option([], "--force", help="Recompute this stage (repeatable); later stages re-run only if its outputs changed."),
-    threads: int = typer.Option(0, "--threads", help="Threads per stage (0 = all cores). Not part of the cache key: the poses do not depend on it, a training repeats exactly only on the same count (another gives a slightly different model)."),
+    threads: int = typer.Option(0, "--threads", help="Threads per stage (0 = all cores). Not part of the cache key: neither the poses nor a CPU training depend on it."),
     formats: Optional[str] = typer.Option(None, "--formats", help="Several formats at once, e.g. glb,usdz,ply,obj: written beside --out with those suffixes."),
     summary: Optional[Path] = typer.Option(None, "--summary", help="Also write a JSON summary of this run (per stage: cached or ran, key, duration, figures)."),
 ) -> None:

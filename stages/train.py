@@ -113,9 +113,8 @@ class TrainParams:
     image_max_side: int = setting(320, "Training images are resized to this longest side.")
     seed: int = setting(0, "Random seed.")
     device: Literal["auto", "cpu", "cuda"] = runtime("auto", "auto: CUDA when available, else the CPU.")
-    threads: int = runtime(0, "CPU threads for torch (0: the run's --threads, else all cores). The same count repeats a "
-                              "training exactly; another gives a slightly different model (the "
-                              "example at 450 steps: held-out PSNR 24.757 dB on one thread, 24.733 on two).")
+    threads: int = runtime(0, "CPU threads for torch (0: the run's --threads, else all cores). Any count gives the same "
+                              "model (neural/repeatable.py).")
 
 
 def train_config(params: TrainParams, native_bfloat16: bool = False) -> TrainConfig:
@@ -147,7 +146,7 @@ def train_config(params: TrainParams, native_bfloat16: bool = False) -> TrainCon
 
 class TrainStage(Stage):
     name = "train"
-    version = "9"
+    version = "10"  # 10: the same model on any thread count (rounding moved from 9)
     summary = "Train the SDF and colour fields with Hi-NeuS (no masks)."
     Params = TrainParams
     inputs = ("normalize",)

@@ -7,6 +7,7 @@ import math
 import torch
 from torch import nn
 
+from capture2mesh.neural import repeatable
 from capture2mesh.neural.config import FieldConfig
 from capture2mesh.neural.encodings import FrequencyEncoding, GridEncoding
 from capture2mesh.neural.relu_mlp import relu_mlp, relu_mlp_with_slope
@@ -16,7 +17,7 @@ def mlp(inputs: int, hidden: int, layers: int, outputs: int, activation: str = "
     modules: list[nn.Module] = []
     width = inputs
     for _ in range(layers):
-        modules += [nn.Linear(width, hidden), nn.Softplus(beta=100) if activation == "softplus" else nn.ReLU()]
+        modules += [nn.Linear(width, hidden), repeatable.Softplus(beta=100) if activation == "softplus" else nn.ReLU()]
         width = hidden
     modules.append(nn.Linear(width, outputs))
     return nn.Sequential(*modules)
@@ -159,7 +160,7 @@ class ColorField(nn.Module):
         inputs = torch.cat([x, self.view_encoding(directions) if view is None else view, normals, features], -1)
         with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=self.bfloat16):
             hidden = self.net[:-1](inputs)
-        return torch.sigmoid(self.net[-1](hidden.float()))
+        return repeatable.sigmoid(self.net[-1](hidden.float()))
 
 
 class Variance(nn.Module):
@@ -197,7 +198,7 @@ class BackgroundField(nn.Module):
         width = hidden.shape[1]
         hidden = (hidden.reshape(len(view), len(x) // max(len(view), 1), width) + view[:, None]).reshape(len(x), width)
         out = self.net[1:](hidden)
-        return nn.functional.softplus(out[:, 0]), torch.sigmoid(out[:, 1:])
+        return repeatable.softplus(out[:, 0]), repeatable.sigmoid(out[:, 1:])
 
 
 class Fields(nn.Module):

@@ -11,6 +11,7 @@ import torch
 from capture2mesh.neural.config import HiNeusConfig
 from capture2mesh.neural.fields import SDFField
 from capture2mesh.neural.native import library as native
+from capture2mesh.neural.repeatable import fixed_order_mean
 
 
 @dataclass
@@ -86,7 +87,7 @@ class GridBuffer:
 
 def contrast(weights: torch.Tensor, valid: torch.Tensor, delta: float) -> torch.Tensor:
     """w' = max(w + δ (w − mean w), 0) over the valid cells (suppl.): sharpens the pseudo-surface."""
-    mean = weights[valid].mean() if valid.any() else weights.new_tensor(0.0)
+    mean = fixed_order_mean(weights[valid]) if valid.any() else weights.new_tensor(0.0)
     return torch.where(valid, (weights + delta * (weights - mean)).clamp_min(0.0), torch.zeros_like(weights))
 
 

@@ -11,6 +11,8 @@ from capture2mesh.neural.config import RenderConfig
 from capture2mesh.neural.fields import Fields
 from capture2mesh.neural.native import library as native_library
 from capture2mesh.neural.native import render as native_render
+from capture2mesh.neural import repeatable
+from capture2mesh.neural.repeatable import fixed_order_mean
 
 
 @dataclass
@@ -47,8 +49,8 @@ def sphere_interval(origins: torch.Tensor, directions: torch.Tensor, min_near: f
 def neus_alpha(sdf: torch.Tensor, cos: torch.Tensor, dists: torch.Tensor, inv_s: torch.Tensor) -> torch.Tensor:
     """Eq. 3: α = max((Φ_s(f(x_i)) − Φ_s(f(x_{i+1}))) / Φ_s(f(x_i)), 0), with the section's end
     SDFs estimated from its midpoint value and the ray–normal cosine."""
-    prev_cdf = torch.sigmoid((sdf - cos * dists * 0.5) * inv_s)
-    next_cdf = torch.sigmoid((sdf + cos * dists * 0.5) * inv_s)
+    prev_cdf = repeatable.sigmoid((sdf - cos * dists * 0.5) * inv_s)
+    next_cdf = repeatable.sigmoid((sdf + cos * dists * 0.5) * inv_s)
     return ((prev_cdf - next_cdf + 1e-5) / (prev_cdf + 1e-5)).clamp(0.0, 1.0)
 
 
@@ -80,7 +82,7 @@ def eikonal_loss(gradients: torch.Tensor, native: bool = True) -> torch.Tensor:
     kernel = native_library.load() if native and flat.device.type == "cpu" and flat.dtype == torch.float32 else None
     if kernel is not None:
         return native_render.EikonalLoss.apply(flat, kernel)
-    return ((flat.norm(dim=-1) - 1) ** 2).mean()
+    return fixed_order_mean((flat.norm(dim=-1) - 1) ** 2)
 
 
 def _sample_pdf(bins: torch.Tensor, weights: torch.Tensor, count: int, generator: torch.Generator | None):

@@ -21,6 +21,7 @@ from capture2mesh.neural import hi_neus
 from capture2mesh.neural.config import TrainConfig
 from capture2mesh.neural.data import RayBank, View, load_views, split_views
 from capture2mesh.neural.fields import Fields
+from capture2mesh.neural.repeatable import fixed_order_mean
 from capture2mesh.neural.previews import normal_map, save_normal_map
 from capture2mesh.neural.rendering import eikonal_loss, render_rays
 
@@ -120,7 +121,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         loss = loss_rgb + config.w_eikonal * loss_eik
         terms = {"rgb": loss_rgb.item(), "eikonal": loss_eik.item(), "color_fraction": out.color_fraction}
         if out.laplacian is not None and config.w_curvature > 0:
-            loss_curvature = out.laplacian.abs().mean()
+            loss_curvature = fixed_order_mean(out.laplacian.abs())
             loss = loss + config.w_curvature * loss_curvature
             terms["curvature"] = loss_curvature.item()
 

@@ -47,17 +47,22 @@ def test_the_single_node_gives_autograds_outputs_slope_and_second_order_gradient
         torch.testing.assert_close(mine, theirs, atol=1e-5, rtol=1e-4)
 
 
-def test_the_compiled_node_repeats_itself_to_the_bit_and_skips_an_unwanted_input_gradient():
+def test_the_compiled_node_repeats_itself_to_the_bit_on_any_thread_count_and_skips_an_unwanted_input_gradient():
     assert native.load() is not None, native.load_error()
     torch.manual_seed(1)
     net = mlp(19, 64, 1, 16, "relu")
     z = torch.randn(4099, 19)  # no gradient wanted in z: the weights' gradients only
-    runs = []
-    for _ in range(2):
-        out, slope = relu_mlp_with_slope(net, z)
-        runs.append(torch.autograd.grad(out.square().sum() + slope.square().sum(), list(net.parameters())))
-    for first, second in zip(*runs):
-        assert torch.equal(first, second)
+    runs, threads = [], torch.get_num_threads()
+    try:
+        for count in (1, 1, 2, 3):  # the weight gradients' partial sums must not follow the threads
+            torch.set_num_threads(count)
+            out, slope = relu_mlp_with_slope(net, z)
+            runs.append(torch.autograd.grad((out.square().sum() + slope.square().sum()) / len(z), list(net.parameters())))
+    finally:
+        torch.set_num_threads(threads)
+    for other in runs[1:]:
+        for first, second in zip(runs[0], other):
+            assert torch.equal(first, second)
     assert all(g.abs().sum() > 0 for g in runs[0])
 
 

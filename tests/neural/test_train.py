@@ -51,6 +51,26 @@ def test_training_is_reproducible_and_learns(unit_capture, tmp_path):
     assert first.pixels_outside_sphere_percent == 0.0  # this capture's sphere fills every frame
 
 
+def test_training_gives_the_same_model_on_one_and_on_two_threads(unit_capture, tmp_path):
+    # Steps large enough that PyTorch splits their sums and elementwise ops between threads (over
+    # 32k elements: ~37k SDF samples, their colours, 16k background samples), with Hi-NeuS on.
+    # The SDF network is the preview preset's ReLU one, which runs on the compiled kernels.
+    config = replace(TINY, steps=12, rays_per_step=1024, checkpoint_every=100,
+                     model=replace(TINY.model, activation="relu"),
+                     render=replace(TINY.render, coarse_samples=24, fine_samples=12, background_samples=16))
+    models, threads = [], torch.get_num_threads()
+    try:
+        for count in (1, 2):
+            torch.set_num_threads(count)
+            (tmp_path / str(count)).mkdir()
+            fields, result = train(unit_capture, tmp_path / str(count), config, torch.device("cpu"))
+            models.append(fields.state_dict())
+    finally:
+        torch.set_num_threads(threads)
+    assert any("geo_cd" in row for row in result.history)
+    assert all(torch.equal(models[0][name], models[1][name]) for name in models[0])
+
+
 def test_rays_that_miss_the_sphere_train_the_background_and_their_share_is_reported(unit_capture, tmp_path):
     from capture2mesh.neural.data import load_views, split_views
     from capture2mesh.neural.rendering import sphere_interval

@@ -15,14 +15,13 @@
  * wrote an N × hidden tensor to memory. Here each point is
  * taken whole while its hidden vector sits in registers (8-float vectors across the hidden units;
  * hidden must be a multiple of 8), nothing of width `hidden` is stored per point, and the backward
- * recomputes pre instead of reading it. Threads split the points (static schedule) and keep their
- * own weight-gradient sums, added in thread order at the end: the result depends on the thread
- * count, not on timing.
+ * recomputes pre instead of reading it. The points are split into chunks of a fixed size, each
+ * with its own weight-gradient sums, which threads fill and which are added in chunk order at the
+ * end: the result depends neither on timing nor on the thread count.
  *
  * Shapes (row-major, PyTorch's Linear layout): z N×I, W1 H×I, b1 H, W2 O×H, b2 O; out N×O,
  * slope N×I. I, O ≤ MAX_WIDTH; H ≤ MAX_HIDDEN.
  */
-#include <omp.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
@@ -131,16 +130,18 @@ static inline __attribute__((always_inline)) void forward_point(const Layout *l,
     }
 }
 
-/* Per-thread gradient sums: gw1t I × H (W1's, transposed), gw2 O × H, gb1 H, gb2 O. */
+/* A chunk's gradient sums: gw1t I × H (W1's, transposed), gw2 O × H, gb1 H, gb2 O. */
 typedef struct {
     float *gw1t, *gw2, *gb1, *gb2;
 } Sums;
 
-#define BLOCK 8 /* points whose weight-gradient terms are summed before they are added to a thread's sums */
+#define BLOCK 8 /* points whose weight-gradient terms are summed before they are added to a chunk's sums */
+#define CHUNK 512 /* points per chunk of sums (a multiple of BLOCK): a training step's ~40k samples make ~80,
+                     and the Hi-NeuS step's 1024 pulled points two */
 
 /* The share of `count` ≤ BLOCK consecutive points in the weight gradients, added to `mine`, and
  * (unless gz is NULL) their ∂/∂z; gs NULL: no slope gradient. Each point's h, v and gp wait in
- * the block's buffers, so a thread's sums are read and written once per block, not per point.
+ * the block's buffers, so a chunk's sums are read and written once per block, not per point.
  * Inlined as forward_point. */
 static inline __attribute__((always_inline)) void backward_block(const Layout *l, const float *z, const float *go,
                                                                 const float *gs, float *gz, int count, Sums *mine,
@@ -261,25 +262,25 @@ int relu_mlp_backward(const float *z, int64_t n, int inputs, int hidden, int out
     Layout l = {0};
     if (!shape_ok(inputs, hidden, outputs)) return 0;
     if (threads < 1) threads = 1;
-    Sums *sums = calloc((size_t)threads, sizeof(Sums));
-    size_t per_thread = (size_t)inputs * hidden + (size_t)outputs * hidden + hidden + outputs;
-    float *storage = calloc(per_thread * threads, sizeof(float));
+    const int64_t chunks = n > 0 ? (n + CHUNK - 1) / CHUNK : 1;
+    Sums *sums = calloc((size_t)chunks, sizeof(Sums));
+    size_t per_chunk = (size_t)inputs * hidden + (size_t)outputs * hidden + hidden + outputs;
+    float *storage = calloc(per_chunk * chunks, sizeof(float));
     int ok = sums && storage && layout_make(&l, w1, b1, w2, NULL, inputs, hidden, outputs);
     if (ok) {
-        for (int t = 0; t < threads; t++) {
-            float *base = storage + per_thread * t;
-            sums[t].gw1t = base, sums[t].gw2 = base + inputs * hidden;
-            sums[t].gb1 = sums[t].gw2 + outputs * hidden, sums[t].gb2 = sums[t].gb1 + hidden;
+        for (int64_t c = 0; c < chunks; c++) {
+            float *base = storage + per_chunk * c;
+            sums[c].gw1t = base, sums[c].gw2 = base + inputs * hidden;
+            sums[c].gb1 = sums[c].gw2 + outputs * hidden, sums[c].gb2 = sums[c].gb1 + hidden;
         }
         const int hb = hidden / 8, ib = l.in8 / 8;
 #define BACKWARD_LOOP(HB, IB)                                                                                \
-    _Pragma("omp parallel num_threads(threads)")                                                            \
-    {                                                                                                        \
-        Sums *mine = &sums[omp_get_thread_num()];                                                            \
-        _Pragma("omp for schedule(static)")                                                                 \
-        for (int64_t p = 0; p < n; p += BLOCK)                                                               \
+    _Pragma("omp parallel for schedule(static) num_threads(threads)")                                       \
+    for (int64_t c = 0; c < chunks; c++) {                                                                   \
+        const int64_t end = (c + 1) * CHUNK < n ? (c + 1) * CHUNK : n;                                       \
+        for (int64_t p = c * CHUNK; p < end; p += BLOCK)                                                     \
             backward_block(&l, z + p * inputs, go + p * outputs, gs ? gs + p * inputs : NULL,                \
-                           gz ? gz + p * inputs : NULL, n - p < BLOCK ? (int)(n - p) : BLOCK, mine, HB, IB);  \
+                           gz ? gz + p * inputs : NULL, end - p < BLOCK ? (int)(end - p) : BLOCK, &sums[c], HB, IB); \
     }
         if (hb == 8 && ib == 3)
             BACKWARD_LOOP(8, 3)
@@ -287,12 +288,12 @@ int relu_mlp_backward(const float *z, int64_t n, int inputs, int hidden, int out
             BACKWARD_LOOP(hb, ib)
         memset(gw1, 0, sizeof(float) * inputs * hidden), memset(gw2, 0, sizeof(float) * outputs * hidden);
         memset(gb1, 0, sizeof(float) * hidden), memset(gb2, 0, sizeof(float) * outputs);
-        for (int t = 0; t < threads; t++) { /* in thread order: repeatable */
+        for (int64_t c = 0; c < chunks; c++) { /* in chunk order: repeatable */
             for (int i = 0; i < inputs; i++)
-                for (int j = 0; j < hidden; j++) gw1[j * inputs + i] += sums[t].gw1t[i * hidden + j];
-            for (int e = 0; e < outputs * hidden; e++) gw2[e] += sums[t].gw2[e];
-            for (int j = 0; j < hidden; j++) gb1[j] += sums[t].gb1[j];
-            for (int k = 0; k < outputs; k++) gb2[k] += sums[t].gb2[k];
+                for (int j = 0; j < hidden; j++) gw1[j * inputs + i] += sums[c].gw1t[i * hidden + j];
+            for (int e = 0; e < outputs * hidden; e++) gw2[e] += sums[c].gw2[e];
+            for (int j = 0; j < hidden; j++) gb1[j] += sums[c].gb1[j];
+            for (int k = 0; k < outputs; k++) gb2[k] += sums[c].gb2[k];
         }
     }
     layout_free(&l); /* free(NULL) where layout_make never ran */

@@ -6,6 +6,7 @@ from __future__ import annotations
 import torch
 
 from capture2mesh.neural.native.library import Kernels
+from capture2mesh.neural.repeatable import fixed_order_mean
 
 
 class NeusWeights(torch.autograd.Function):
@@ -40,7 +41,7 @@ class EikonalLoss(torch.autograd.Function):
         gradients = gradients.detach().contiguous()
         ctx.save_for_backward(gradients)
         ctx.kernel = kernel
-        return kernel.eikonal_forward(gradients).mean()
+        return fixed_order_mean(kernel.eikonal_forward(gradients))
 
     @staticmethod
     @torch.autograd.function.once_differentiable
