@@ -82,7 +82,7 @@ class TrainParams:
     geo_margin: float = setting(1.0, "L_cd/L_global hinge in buffer cells: pulled points nearer the pseudo-surface than this are "
                                      "left to the photometric loss (0: eqs. 7–8 as written; at w_geo 1 that cost the example 1.5 dB of "
                                      "held-out PSNR and 70 % more masked Chamfer, with the numerical gradient).")
-    geo_hinge: Literal["distance", "support", "either"] = setting(
+    geo_hinge: Literal["distance", "support"] = setting(
         "distance", "What the L_cd/L_global hinge spares: pulled points within geo_margin cells of their target (distance), "
                     "or pulled points inside the targets' cells, with no margin elsewhere (support: a slab's unseen "
                     "underside a cell under its seen top is pulled up too). On the example (2 seeds, ablation of "

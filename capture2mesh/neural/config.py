@@ -126,15 +126,13 @@ class HiNeusConfig:
     nothing. The pseudo-surface is known only to a cell, so near it the photometric loss alone
     places the surface; only what lies farther (surfaces no view supports) is pulled. 0: the
     equations as written."""
-    margin_mode: Literal["distance", "support", "either"] = "distance"
+    margin_mode: Literal["distance", "support"] = "distance"
     """What the hinge of L_cd / L_global spares. distance: pulled points within `margin` cells of
     their nearest target. support: pulled points inside a cell of the targets' support (contrasted
     weight w' > 0), whatever their distance; outside it the whole distance counts. A slab's unseen
     underside lies about a cell under its seen top, so the distance hinge spares it; its cells
     carry no weight, so the support hinge pulls it up. With support, L_cd's reverse half counts
-    nothing: targets lie in the support by construction. either: pulled points inside the support,
-    and those within `margin` cells of their target, are spared (a seen surface whose nearest target
-    lies over a cell away is not pulled toward it)."""
+    nothing: targets lie in the support by construction."""
     reverse_weight: float = 1.0
     """Weight of L_cd's target → pulled-point half (eq. 7: 1). 0 makes L_cd one-sided: each pulled
     point still goes to its nearest target (unseen surfaces vanish), but no target drags its

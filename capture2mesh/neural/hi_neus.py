@@ -173,15 +173,13 @@ def beyond_margin(squared: torch.Tensor, margin: float) -> torch.Tensor:
 def hinged(squared: torch.Tensor, points: torch.Tensor, support: torch.Tensor, resolution: int,
            config: HiNeusConfig) -> torch.Tensor:
     """The distances of `points` to their nearest match (from squared ones) that L_cd and L_global
-    count, by HiNeusConfig.margin_mode: past `margin` cells (distance), wherever a point lies outside
-    the targets' support (support), or past `margin` cells outside the support (either)."""
-    past_margin = beyond_margin(squared, config.margin * 2.0 / resolution)  # cells → unit-cube lengths
-    if config.margin_mode == "distance":
-        return past_margin
-    index, inside = cell_index(points, resolution)
-    spared = inside & support[index]
-    counted = torch.sqrt(squared + 1e-12) if config.margin_mode == "support" else past_margin
-    return torch.where(spared, torch.zeros_like(squared), counted)
+    count, by HiNeusConfig.margin_mode: past `margin` cells, or wherever a point lies outside the
+    targets' support."""
+    if config.margin_mode == "support":
+        index, inside = cell_index(points, resolution)
+        spared = inside & support[index]
+        return torch.where(spared, torch.zeros_like(squared), torch.sqrt(squared + 1e-12))
+    return beyond_margin(squared, config.margin * 2.0 / resolution)  # cells → unit-cube lengths
 
 
 def geometric_loss(field: SDFField, queries: torch.Tensor, sdf: torch.Tensor, gradients: torch.Tensor,

@@ -253,23 +253,6 @@ def test_the_support_hinge_spares_points_in_weighted_cells_and_pulls_the_rest_al
     assert hinged.item() < 0.25 * pulled_up.item()
 
 
-def test_the_either_hinge_spares_the_support_and_the_margin_and_pulls_the_rest_past_the_margin():
-    field, sphere, queries, sdf, gradient, state = _pulled_onto_an_exact_sphere(4000)
-    cell = 2.0 / 64
-    either = HiNeusConfig(margin=1.0, margin_mode="either", w_global=0.0, reverse_weight=0.0)
-    # In the support, though each target is three cells off: spared.
-    seen, terms = hi_neus.geometric_loss(field, queries, sdf, gradient, sphere * (0.5 + 3 * cell), state,
-                                         _shell_cells(0.5), 64, either)
-    assert terms["cd"] == 0.0
-    # Outside the support, within the margin: spared; past it, what lies past the margin counts.
-    nothing = torch.zeros_like(state.valid)
-    near, terms = hi_neus.geometric_loss(field, queries, sdf, gradient, sphere * (0.5 + 0.5 * cell), state, nothing,
-                                         64, either)
-    assert terms["cd"] == 0.0
-    far, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, sphere * (0.5 + 3 * cell), state, nothing, 64, either)
-    assert far.item() == pytest.approx(0.5 * (2 * cell) ** 2, rel=0.1)
-
-
 @pytest.mark.parametrize("compiled", [False, True], ids=["pytorch", "kernel"])
 def test_nearest_matches_brute_force(compiled):
     assert not compiled or native.load() is not None, native.load_error()
