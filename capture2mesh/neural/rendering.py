@@ -7,12 +7,11 @@ from dataclasses import dataclass
 
 import torch
 
+from capture2mesh.neural import repeatable
 from capture2mesh.neural.config import RenderConfig
 from capture2mesh.neural.fields import Fields
 from capture2mesh.neural.native import library as native_library
 from capture2mesh.neural.native import render as native_render
-from capture2mesh.neural import repeatable
-from capture2mesh.neural.repeatable import fixed_order_mean
 
 
 @dataclass
@@ -82,7 +81,7 @@ def eikonal_loss(gradients: torch.Tensor, native: bool = True) -> torch.Tensor:
     kernel = native_library.load() if native and flat.device.type == "cpu" and flat.dtype == torch.float32 else None
     if kernel is not None:
         return native_render.EikonalLoss.apply(flat, kernel)
-    return fixed_order_mean((flat.norm(dim=-1) - 1) ** 2)
+    return repeatable.fixed_order_mean((flat.norm(dim=-1) - 1) ** 2)
 
 
 def _sample_pdf(bins: torch.Tensor, weights: torch.Tensor, count: int, generator: torch.Generator | None):

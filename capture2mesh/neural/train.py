@@ -21,9 +21,9 @@ from capture2mesh.neural import hi_neus
 from capture2mesh.neural.config import TrainConfig
 from capture2mesh.neural.data import RayBank, View, load_views, split_views
 from capture2mesh.neural.fields import Fields
-from capture2mesh.neural.repeatable import fixed_order_mean
 from capture2mesh.neural.previews import normal_map, save_normal_map
 from capture2mesh.neural.rendering import eikonal_loss, render_rays
+from capture2mesh.neural.repeatable import fixed_order_mean
 
 CHECKPOINT = "checkpoint.pt"
 
