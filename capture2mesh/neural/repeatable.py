@@ -29,8 +29,8 @@ def fixed_order_mean(values: torch.Tensor) -> torch.Tensor:
 
 
 def sigmoid(x: torch.Tensor) -> torch.Tensor:
-    """1 / (1 + e^−x); beyond |x| = 60 float32's sigmoid is 0 or 1 already, and the clamp keeps e^−x
-    finite, so that its backward never meets 0 · ∞."""
+    """1 / (1 + e^−x), x clamped to ±60: e^−x stays finite, so that the backward never meets 0 · ∞,
+    and the value moves by under e^−60 ≈ 1e−26 (above 60 float32 rounds it to 1 anyway)."""
     if x.device.type != "cpu":
         return torch.sigmoid(x)
     return torch.reciprocal(1 + torch.exp(-x.clamp(-60.0, 60.0)))

@@ -136,8 +136,7 @@ typedef struct {
 } Sums;
 
 #define BLOCK 8 /* points whose weight-gradient terms are summed before they are added to a chunk's sums */
-#define CHUNK 512 /* points per chunk of sums (a multiple of BLOCK): a training step's ~40k samples make ~80,
-                     and the Hi-NeuS step's 1024 pulled points two */
+#define CHUNK 512 /* points per chunk of sums (a multiple of BLOCK): a training step's ~40k samples make ~80 */
 
 /* The share of `count` ≤ BLOCK consecutive points in the weight gradients, added to `mine`, and
  * (unless gz is NULL) their ∂/∂z; gs NULL: no slope gradient. Each point's h, v and gp wait in
