@@ -143,10 +143,15 @@ def extraction_row(outcomes: dict) -> dict:
             "dense_points": stats.dense_points}
 
 
+def dtu_hull(folder: Path) -> tuple[list, list]:
+    """A NeuS/DTU folder's unit-sphere → pixel projections and its masks, for Noise% (cull_by_visual_hull)."""
+    world_mats, scale_mat, masks = load_cameras(folder, None)
+    return [world_mat @ scale_mat for world_mat in world_mats], masks
+
+
 def dtu_rows(scan: str, folder: Path, work: Path, train: dict[str, str]) -> list[dict]:
     rows = []
-    world_mats, scale_mat, masks = load_cameras(folder, None)
-    projections = [world_mat @ scale_mat for world_mat in world_mats]  # unit sphere → pixels
+    projections, masks = dtu_hull(folder)
     for label, variant in VARIANTS.items():
         seconds, outcomes = _run(folder, work, {**train, **variant}, until="extract")  # the paper grades the raw mesh
         raw = trimesh.load(outcomes["extract"].folder / "raw.ply", process=False)

@@ -59,7 +59,15 @@ class TrainParams:
                                         "2.04 % of the diagonal), held up by the floor 0.65 %.")
     w_eikonal: float = setting(0.1, "Eikonal loss weight (eq. 11).")
     hi_neus: bool = setting(True, "The Hi-NeuS refinement; false trains the plain backbone (the baseline).")
-    buffer_resolution: int = setting(64, "Hi-NeuS grid-buffer resolution (32, 64 or 128).")
+    buffer_resolution: int = setting(
+        128, "Hi-NeuS grid-buffer resolution (32, 64 or 128). 128 against 64, same seeds (ablations of 2026-12-18 on "
+             "12b1383's bench): raw Noise% 38.4 against 41.8 on the example's seed 0 (plain 57.2) and 21.9 against 25.2 on "
+             "seed 2 (plain 41.8), the bunny 13.1 against 17.1 (plain 41.1), DTU 37 7.1 against 9.3 (plain 17.5), DTU 24 "
+             "1.5 against 1.4; the object's PSNR +0.03 to +0.14 dB on 6 of 7 scene-seeds (−0.01 on the example's seed 0); "
+             "unmasked Chamfer lower on the example's seeds 0–2 and the bunny, higher on the duck (0.642 against 0.575 %, "
+             "plain 0.518). The example's ground slab keeps its underside either way; at 128 it covers less ground (seed 0: "
+             "40.2k faces on its top against 45.2k, plain 83.7k; `benchmarks/diagnose.py noise-kinds`). A refresh reads "
+             "only the hit cells, so 128³ costs under 1 ms a step more than 64³ (AMD EPYC).")
     refresh_every: int = setting(10, "Steps accumulated before the buffer is refreshed.")
     buffer_average: Literal["rays", "samples"] = setting(
         "samples", "What divides a buffer cell's summed weight (eq. 6's n_i): its samples, or the rays with samples in it "

@@ -104,6 +104,8 @@ def test_buffer_averages_weights_per_ray_or_per_sample(native, monkeypatch):
     for state in states.values():
         assert math.isclose(state.sdf[shared].item(), 0.03, rel_tol=1e-5)  # per sample either way
         assert int(state.valid.sum()) == 3  # the shared cell, (−0.9…), (0.6…) with (0.9…)
+        assert torch.equal(state.cells, state.valid.nonzero().squeeze(1))
+        assert int((state.weights != 0).sum()) == 3 and int((state.sdf != 0).sum()) == 2  # the rest stays 0
 
 
 def test_the_compiled_buffer_record_sums_as_the_pytorch_path(monkeypatch):
@@ -125,11 +127,25 @@ def test_the_compiled_buffer_record_sums_as_the_pytorch_path(monkeypatch):
         torch.testing.assert_close(mine, theirs, atol=1e-5, rtol=1e-5)
 
 
+def test_the_sampler_draws_from_the_valid_cells_above_the_contrast_threshold():
+    generator = torch.Generator().manual_seed(1)
+    buffer = hi_neus.GridBuffer(16, torch.device("cpu"))
+    points = torch.rand(256, 24, 3, generator=generator) * 1.6 - 0.8
+    buffer.record(points, torch.rand(256, 24, generator=generator) ** 4, torch.randn(256, 24, generator=generator))
+    state = buffer.refresh()
+    sampler = hi_neus.TargetSampler(state, 16, 1.0)
+    mean = state.weights[state.valid].mean()  # w' > 0 ⇔ w > δ mean / (1 + δ), over the cells some sample reached
+    expected = state.valid & (state.weights > mean / 2)
+    assert 0 < int(expected.sum()) < int(state.valid.sum())
+    assert torch.equal(sampler.support, expected)
+    assert torch.equal(sampler.cells, expected.nonzero().squeeze(1))
+    rebuilt = hi_neus.TargetSampler(hi_neus.BufferState(state.weights, state.sdf, state.valid), 16, 1.0)  # as from a checkpoint
+    assert torch.equal(rebuilt.cdf, sampler.cdf)
+
+
 def test_contrast_and_resampling_follow_the_weights():
-    weights = torch.tensor([0.1, 0.5, 0.9, 0.0])
-    valid = torch.tensor([True, True, True, False])
-    sharpened = hi_neus.contrast(weights, valid, 1.0)  # mean 0.5: w + (w − 0.5), clipped at 0
-    assert torch.allclose(sharpened, torch.tensor([0.0, 0.5, 1.3, 0.0]))
+    sharpened = hi_neus.contrast(torch.tensor([0.1, 0.5, 0.9]), 1.0)  # mean 0.5: w + (w − 0.5), clipped at 0
+    assert torch.allclose(sharpened, torch.tensor([0.0, 0.5, 1.3]))
     state = hi_neus.BufferState(torch.zeros(8), torch.zeros(8), torch.ones(8, dtype=torch.bool))
     state.weights[7] = 1.0  # only the (+, +, +) cell of a 2³ grid carries weight
     targets = hi_neus.TargetSampler(state, 2, 1.0).draw(500, torch.Generator().manual_seed(0))
