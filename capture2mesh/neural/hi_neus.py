@@ -83,8 +83,8 @@ class GridBuffer:
 
     def refresh(self) -> BufferState:
         """The averages so far (w_t = Σ w_i / n_i, f(x_t) = Σ f(x_i) / samples), then start anew.
-        Only the hit cells (a few percent of R³) are read and cleared after the one pass that
-        finds them: at 128³ a refresh and its TargetSampler take 4 ms instead of 29 (AMD EPYC)."""
+        After the one pass that finds the cells some sample hit, only those are read and cleared:
+        at 128³ a refresh and its TargetSampler took 11 ms instead of 23–29 (30k hit cells, AMD EPYC)."""
         cells = (self.hits > 0).nonzero().squeeze(1)
         weight_sum, sdf_sum, hits, ray_hits = self.sums[cells].unbind(1)
         count = ray_hits.clamp_min(1) if self.average == "rays" else hits
