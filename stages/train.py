@@ -64,8 +64,10 @@ class TrainParams:
              "12b1383's bench): raw Noise% 38.4 against 41.8 on the example's seed 0 (plain 57.2) and 21.9 against 25.2 on "
              "seed 2 (plain 41.8), the bunny 13.1 against 17.1 (plain 41.1), DTU 37 7.1 against 9.3 (plain 17.5), DTU 24 "
              "1.5 against 1.4; the object's PSNR +0.03 to +0.14 dB on 6 of 7 scene-seeds (−0.01 on the example's seed 0); "
-             "unmasked Chamfer lower on the example's seeds 0–2 and the bunny, higher on the duck (0.642 against 0.575 %, "
-             "plain 0.518). The example's ground slab keeps its underside either way; at 128 it covers less ground (seed 0: "
+             "unmasked Chamfer lower on the example's seeds 0–2 and the bunny, higher on the duck: over its seeds 0–2 a mean "
+             "of 0.672 against 0.550 % (plain 0.553), at an object PSNR of 29.57 against 29.39 dB (plain 29.37). "
+             "geo_margin=2 at 128 (the hinge length of 1 at 64) kept the duck at 0.612 % but left 41.0 % raw Noise on the "
+             "example's seed 0: not the default. The example's ground slab keeps its underside either way; at 128 it covers less ground (seed 0: "
              "40.2k faces on its top against 45.2k, plain 83.7k; `benchmarks/diagnose.py noise-kinds`). A refresh reads "
              "only the hit cells, so 128³ costs under 1 ms a step more than 64³ (AMD EPYC).")
     refresh_every: int = setting(10, "Steps accumulated before the buffer is refreshed.")
