@@ -37,8 +37,13 @@ COLUMNS = (("train s", "train_s"), ("samples/s", "samples_per_s"), ("PSNR dB", "
            ("masked CD % diag", "masked_cd_pct_diag"), ("Noise %", "noise_pct_raw"), ("faces", "raw_faces"))
 
 
+def overrides(variant: str) -> dict[str, str]:
+    """A variant's `train.*` overrides: "a=1,b=2" → {"a": "1", "b": "2"}; "-" → none."""
+    return dict(item.split("=", 1) for item in variant.split(",")) if variant != "-" else {}
+
+
 def variant_row(capture: Path, work: Path, variant: str) -> dict:
-    train = dict(item.split("=", 1) for item in variant.split(",")) if variant != "-" else {}
+    train = overrides(variant)
     seconds, outcomes = _run(capture / "video.mp4", work, train, until="extract")
     transforms = outcomes["normalize"].folder / "transforms.json"
     raw = grade(trimesh.load(outcomes["extract"].folder / "raw.ply", process=False), capture, transforms)
@@ -49,7 +54,7 @@ def variant_row(capture: Path, work: Path, variant: str) -> dict:
 
 
 def dtu_variant_row(folder: Path, work: Path, variant: str) -> dict:
-    train = dict(item.split("=", 1) for item in variant.split(",")) if variant != "-" else {}
+    train = overrides(variant)
     seconds, outcomes = _run(folder, work, train, until="extract")
     projections, masks = dtu_hull(folder)
     culled = cull_by_visual_hull(trimesh.load(outcomes["extract"].folder / "raw.ply", process=False), projections, masks,
