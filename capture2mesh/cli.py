@@ -294,8 +294,15 @@ def list_pipelines(
         for stage_info in info["stages"]:
             for row in stage_info["params"]:
                 table.add_row(f"{stage_info['stage']}.{row['name']}", str(row["value"]), row["type"],
-                              "yes" if row["invalidates_cache"] else "no", row["help"])
+                              _cache_column(row), row["help"])
         session.console.print(table)
+
+
+def _cache_column(row: dict) -> str:
+    """Whether a parameter is in the cache key: yes, no, or only while a switch is on."""
+    if not row["invalidates_cache"]:
+        return "no"
+    return f"if {row['only_if']}" if row["only_if"] else "yes"
 
 
 # The other commands (example, eval, psnr, batch) live in commands.py; importing it registers them.

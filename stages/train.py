@@ -14,6 +14,12 @@ from capture2mesh.engine.report import Section, image, image_file, table
 from capture2mesh.neural.config import FieldConfig, GridConfig, HiNeusConfig, RenderConfig, TrainConfig
 
 
+def refinement(default: Any, help: str) -> Any:
+    """A setting of the Hi-NeuS refinement: the plain backbone (hi_neus=false) never reads it, so
+    it is out of that training's cache key."""
+    return setting(default, help, only_if="hi_neus")
+
+
 @dataclass(frozen=True)
 class TrainParams:
     backbone: Literal["ngp", "neus", "neuralangelo"] = setting(
@@ -59,7 +65,7 @@ class TrainParams:
                                         "2.04 % of the diagonal), held up by the floor 0.65 %.")
     w_eikonal: float = setting(0.1, "Eikonal loss weight (eq. 11).")
     hi_neus: bool = setting(True, "The Hi-NeuS refinement; false trains the plain backbone (the baseline).")
-    buffer_resolution: int = setting(
+    buffer_resolution: int = refinement(
         128, "Hi-NeuS grid-buffer resolution (32, 64 or 128). 128 against 64, same seeds (ablations of 2026-12-18 on "
              "12b1383's bench): raw Noise% 38.4 against 41.8 on the example's seed 0 (plain 57.2) and 21.9 against 25.2 on "
              "seed 2 (plain 41.8), the bunny 13.1 against 17.1 (plain 41.1), DTU 37 7.1 against 9.3 (plain 17.5), DTU 24 "
@@ -70,52 +76,52 @@ class TrainParams:
              "example's seed 0: not the default. The example's ground slab keeps its underside either way; at 128 it covers less ground (seed 0: "
              "40.2k faces on its top against 45.2k, plain 83.7k; `benchmarks/diagnose.py noise-kinds`). A refresh reads "
              "only the hit cells, so 128³ costs under 1 ms a step more than 64³ (AMD EPYC).")
-    refresh_every: int = setting(10, "Steps accumulated before the buffer is refreshed.")
-    buffer_average: Literal["rays", "samples"] = setting(
+    refresh_every: int = refinement(10, "Steps accumulated before the buffer is refreshed.")
+    buffer_average: Literal["rays", "samples"] = refinement(
         "samples", "What divides a buffer cell's summed weight (eq. 6's n_i): its samples, or the rays with samples in it "
                    "(Alg. 1's ray hits). On the example, rays gave held-out / masked PSNR +0.03 / +0.08 dB on seed 0 and "
                    "−0.06 / −0.24 dB on seed 1, Noise% alike (ablation of 2026-12-15): not the default.")
-    geo_start: int = setting(400, "Step at which L_geo switches on.")
-    geo_stop: int = setting(0, "Step from which L_geo is off again, the last steps left to the photometric loss (0: never). "
+    geo_start: int = refinement(400, "Step at which L_geo switches on.")
+    geo_stop: int = refinement(0, "Step from which L_geo is off again, the last steps left to the photometric loss (0: never). "
                                "On the bunny, 1000 or 1200 did not bring back the PSNR L_geo cost (ablation of 2026-12-14).")
-    w_geo: float = setting(1.0, "L_geo weight (eq. 12). The paper's 0.01 or 0.1 are for 300k steps; with the 1-cell margin, "
+    w_geo: float = refinement(1.0, "L_geo weight (eq. 12). The paper's 0.01 or 0.1 are for 300k steps; with the 1-cell margin, "
                                 "1.0 at our 1.6k steps took 50–53 % off the example's raw Noise% (held-out PSNR +0.02, −0.24, "
                                 "+0.34 dB in three benches), 22–25 % off the bunny's at 0.6–0.7 dB less PSNR (benches of "
                                 "2440e51, 44dbdfc, c2407f7).")
-    geo_queries: Literal["samples", "weights"] = setting(
+    geo_queries: Literal["samples", "weights"] = refinement(
         "samples", "Ray samples pulled to the surface for L_geo: any (removes surfaces no view sees) or by rendering weight.")
-    geo_band: float = setting(0.0, "Pull only ray samples within this many buffer cells of the surface (|f|; 0: any "
+    geo_band: float = refinement(0.0, "Pull only ray samples within this many buffer cells of the surface (|f|; 0: any "
                                    "sample). Far samples mostly test whether f is a distance, and correcting it there "
                                    "erodes thin seen surfaces nearby. 3 on the example (ablation of 2026-12-16): held-out "
                                    "PSNR 25.44 / 25.17 dB on seeds 0 / 1 (default 25.34 / 25.12, plain 25.55 / 25.19), raw "
                                    "Noise% 27.4 on seed 0 (default 19.8, plain 38.0): the same trade as geo_targets, not the default.")
-    geo_margin: float = setting(1.0, "L_cd/L_global hinge in buffer cells: pulled points nearer the pseudo-surface than this are "
+    geo_margin: float = refinement(1.0, "L_cd/L_global hinge in buffer cells: pulled points nearer the pseudo-surface than this are "
                                      "left to the photometric loss (0: eqs. 7–8 as written; at w_geo 1 that cost the example 1.5 dB of "
                                      "held-out PSNR and 70 % more masked Chamfer, with the numerical gradient).")
-    geo_hinge: Literal["distance", "support"] = setting(
+    geo_hinge: Literal["distance", "support"] = refinement(
         "distance", "What the L_cd/L_global hinge spares: pulled points within geo_margin cells of their target (distance), "
                     "or pulled points inside the targets' cells, with no margin elsewhere (support: a slab's unseen "
                     "underside a cell under its seen top is pulled up too). On the example (2 seeds, ablation of "
                     "2026-12-15) support gave the same Noise% and PSNR, masked PSNR +0.1 dB: not the default.")
-    geo_reverse: float = setting(0.0, "Weight of L_cd's target → pulled-point half (eq. 7, bidirectional: 1, as the full preset; "
+    geo_reverse: float = refinement(0.0, "Weight of L_cd's target → pulled-point half (eq. 7, bidirectional: 1, as the full preset; "
                                       "0: one-sided, each pulled point goes to its nearest target). 0 at the CPU budget: "
                                       "the same held-out PSNR, Noise% and Chamfer on the example and the bunny, 2–3 ms less per step.")
-    geo_project: bool = setting(
+    geo_project: bool = refinement(
         False, "Move each drawn L_geo target onto the current surface (at most a buffer cell). On the example "
                "(ablation of 2026-12-15, seeds 0 / 1): at geo_margin 1, held-out PSNR 25.46 / 25.19 dB, masked 28.68 / "
                "28.58, Noise% 23.4 / 0 (off: 25.46 / 25.18, 28.76 / 28.08, 24.8 / 0); at geo_margin 0.5, Noise% 5.4 / 0 "
                "but PSNR 25.23 / 25.19 (the ground goes): not the default.")
-    geo_points: int = setting(1024, "Pulled points x_q per step, and targets x_t unless geo_targets is set.")
-    geo_targets: int = setting(0, "Targets x_t drawn per step (0: geo_points). More targets lie closer together on a seen "
+    geo_points: int = refinement(1024, "Pulled points x_q per step, and targets x_t unless geo_targets is set.")
+    geo_targets: int = refinement(0, "Targets x_t drawn per step (0: geo_points). More targets lie closer together on a seen "
                                   "surface, so fewer of its points are pulled toward a target beside them. 4096 on the "
                                   "example (ablation of 2026-12-16): held-out PSNR 25.42 / 25.16 dB on seeds 0 / 1 (default "
                                   "25.34 / 25.12, plain 25.55 / 25.19), but raw Noise% 27.2 on seed 0 (default 19.8, plain "
                                   "38.0): not the default.")
-    geo_contrast: float = setting(1.0, "δ of the buffer's contrast w' = max(w + δ(w − mean w), 0) before targets are drawn "
+    geo_contrast: float = refinement(1.0, "δ of the buffer's contrast w' = max(w + δ(w − mean w), 0) before targets are drawn "
                                        "(0: targets follow the averaged weights as they are).")
-    w_surf: float = setting(0.0, "Weight of L_surf (eq. 9: pulled points should have f = 0) inside L_geo. 0 by default: at our "
+    w_surf: float = refinement(0.0, "Weight of L_surf (eq. 9: pulled points should have f = 0) inside L_geo. 0 by default: at our "
                                  "budgets 0.1 cost 0.5 dB of the object's PSNR and raised its masked Chamfer by 12 %.")
-    w_global: float = setting(0.0, "Weight of L_global (eq. 8: the buffer's |f| should match the distance to the targets) inside "
+    w_global: float = refinement(0.0, "Weight of L_global (eq. 8: the buffer's |f| should match the distance to the targets) inside "
                                    "L_geo. 0 by default: at 0.1, on the example's seeds 0–2 and the bunny's 0–1 (ablation of "
                                    "2026-12-16), the object's held-out PSNR was 0.09 dB lower on average and the example's masked "
                                    "Chamfer 7–8 % higher on seeds 0 and 2; Noise% was lower (example seed 0: 32.9 % against 38.7 %, "
@@ -144,14 +150,22 @@ def train_config(params: TrainParams, native_bfloat16: bool = False) -> TrainCon
         render=RenderConfig(coarse_samples=params.coarse_samples, fine_samples=params.fine_samples,
                             background_samples=params.background_samples, anneal_steps=params.anneal_steps,
                             color_min_weight=params.color_min_weight),
-        hi_neus=HiNeusConfig(enabled=params.hi_neus, resolution=params.buffer_resolution,
-                             refresh_every=params.refresh_every,
-                             buffer_average=params.buffer_average, start_step=params.geo_start, stop_step=params.geo_stop,
-                             w_geo=params.w_geo, queries=params.geo_queries, query_band=params.geo_band,
-                             margin=params.geo_margin, margin_mode=params.geo_hinge, contrast=params.geo_contrast, points=params.geo_points, targets=params.geo_targets,
-                             w_surf=params.w_surf, w_global=params.w_global, reverse_weight=params.geo_reverse,
-                             project_targets=params.geo_project),
+        hi_neus=hi_neus_config(params),
     )
+
+
+def hi_neus_config(params: TrainParams) -> HiNeusConfig:
+    """The refinement's config; the plain backbone reads none of its settings (they are
+    only_if="hi_neus", out of its cache key), so it gets the library's defaults, switched off."""
+    if not params.hi_neus:
+        return HiNeusConfig(enabled=False)
+    return HiNeusConfig(
+        enabled=True, resolution=params.buffer_resolution, refresh_every=params.refresh_every,
+        buffer_average=params.buffer_average, start_step=params.geo_start, stop_step=params.geo_stop,
+        w_geo=params.w_geo, queries=params.geo_queries, query_band=params.geo_band, margin=params.geo_margin,
+        margin_mode=params.geo_hinge, contrast=params.geo_contrast, points=params.geo_points,
+        targets=params.geo_targets, w_surf=params.w_surf, w_global=params.w_global,
+        reverse_weight=params.geo_reverse, project_targets=params.geo_project)
 
 
 class TrainStage(Stage):

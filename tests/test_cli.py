@@ -93,6 +93,11 @@ def test_pipelines_lists_presets_with_parameters():
     assert {"preview", "full"} <= set(data)
     params = {p["name"]: p for p in data["preview"]["stages"][0]["params"]}
     assert params["target_frames"]["value"] == 60 and params["threads"]["invalidates_cache"] is False
+    train = next(stage for stage in data["preview"]["stages"] if stage["stage"] == "train")
+    train_params = {p["name"]: p for p in train["params"]}
+    assert train_params["buffer_resolution"]["only_if"] == "hi_neus" and train_params["seed"]["only_if"] is None
+    table = runner.invoke(app, ["pipelines"], env={"COLUMNS": "400"})
+    assert table.exit_code == 0 and "if hi_neus" in table.output
 
 
 def test_stage_failure_exits_1_and_names_the_log(tmp_path, monkeypatch):

@@ -2,7 +2,9 @@
 
 A stage's parameter class is a frozen dataclass. Fields made with :func:`setting` are part of the
 cache key; fields made with :func:`runtime` (threads, device, log level…) are not, so changing
-them never recomputes anything.
+them never recomputes anything. A setting made with ``only_if="switch"`` counts only while the
+boolean setting ``switch`` is true: the stage never reads it otherwise, so changing it then does
+not recompute anything either.
 """
 
 from __future__ import annotations
@@ -17,11 +19,13 @@ from capture2mesh.errors import InputError
 
 _CACHE_KEY = "cache_key"
 _HELP = "help"
+_ONLY_IF = "only_if"
 
 
-def setting(default: Any, help: str) -> Any:
-    """A parameter that changes the stage's result: part of the cache key."""
-    return dataclasses.field(default=default, metadata={_CACHE_KEY: True, _HELP: help})
+def setting(default: Any, help: str, only_if: str | None = None) -> Any:
+    """A parameter that changes the stage's result: part of the cache key (while the boolean
+    setting named by `only_if`, if any, is true)."""
+    return dataclasses.field(default=default, metadata={_CACHE_KEY: True, _HELP: help, _ONLY_IF: only_if})
 
 
 def runtime(default: Any, help: str) -> Any:
@@ -40,6 +44,7 @@ def describe(params_type: type) -> list[dict[str, Any]]:
                 "type": _type_name(hints[field.name]),
                 "default": field.default,
                 "invalidates_cache": field.metadata.get(_CACHE_KEY, True),
+                "only_if": field.metadata.get(_ONLY_IF),
                 "help": field.metadata.get(_HELP, ""),
             }
         )
@@ -51,8 +56,19 @@ def cache_relevant(params: Any) -> dict[str, Any]:
     return {
         field.name: to_jsonable(getattr(params, field.name))
         for field in dataclasses.fields(params)
-        if field.metadata.get(_CACHE_KEY, True)
+        if field.metadata.get(_CACHE_KEY, True) and _switched_on(params, field)
     }
+
+
+def _switched_on(params: Any, field: dataclasses.Field) -> bool:
+    """Whether the switch a setting depends on (its `only_if`) is on; true for one with none."""
+    switch = field.metadata.get(_ONLY_IF)
+    if switch is None:
+        return True
+    value = getattr(params, switch, None)
+    if not isinstance(value, bool):  # a stage's own mistake, caught by any run of it
+        raise TypeError(f"{type(params).__name__}.{field.name}: only_if names {switch!r}, not a boolean setting")
+    return value
 
 
 def as_dict(params: Any) -> dict[str, Any]:

@@ -59,13 +59,15 @@ def learning_rate_factor(step: int, config: TrainConfig) -> float:
 
 
 def _save_checkpoint(path: Path, step: int, fields: Fields, optimizer: torch.optim.Optimizer,
-                     generator: torch.Generator, buffer: hi_neus.GridBuffer,
+                     generator: torch.Generator, buffer: hi_neus.GridBuffer | None,
                      previous: hi_neus.BufferState | None) -> None:
     """Everything the next steps depend on, so that a resumed run takes the very steps the
     uninterrupted one would: the random generator's state and the Hi-NeuS buffer (its open window
     and the last refreshed state) as well as the model and the optimizer."""
     state = {"step": step, "fields": fields.state_dict(), "optimizer": optimizer.state_dict(),
-             "generator": generator.get_state(), "buffer": buffer.state_dict()}
+             "generator": generator.get_state()}
+    if buffer is not None:
+        state["buffer"] = buffer.state_dict()
     if previous is not None:
         state["previous"] = {"weights": previous.weights, "sdf": previous.sdf, "valid": previous.valid}
     temporary = path.with_suffix(".tmp")
@@ -88,7 +90,8 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
     checkpoint = resume_dir / CHECKPOINT
     start = 0
     generator = torch.Generator(device).manual_seed(config.seed)
-    buffer = hi_neus.GridBuffer(config.hi_neus.resolution, device, config.hi_neus.buffer_average)
+    buffer = (hi_neus.GridBuffer(config.hi_neus.resolution, device, config.hi_neus.buffer_average)
+              if config.hi_neus.enabled else None)  # the plain backbone: no R³ sums to hold or checkpoint
     previous: hi_neus.BufferState | None = None
     sampler: hi_neus.TargetSampler | None = None
     if checkpoint.exists():
@@ -97,7 +100,8 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         optimizer.load_state_dict(state["optimizer"])
         start = int(state["step"])
         generator.set_state(state["generator"].cpu())
-        buffer.load_state_dict(state["buffer"])
+        if buffer is not None:
+            buffer.load_state_dict(state["buffer"])
         if "previous" in state:
             previous = hi_neus.BufferState(**state["previous"])
             sampler = hi_neus.TargetSampler(previous, config.hi_neus.resolution, config.hi_neus.contrast)
@@ -126,7 +130,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
             terms["curvature"] = loss_curvature.item()
 
         stopped = 0 < config.hi_neus.stop_step <= step  # L_geo and the buffer are off from stop_step on
-        if config.hi_neus.enabled and not stopped:
+        if buffer is not None and not stopped:
             buffer.record(out.points.detach(), out.weights.detach(), out.sdf.detach())
             if sampler is not None and step >= config.hi_neus.start_step:
                 targets = sampler.draw(config.hi_neus.target_count, generator)

@@ -57,6 +57,16 @@ def test_non_invalidating_parameter_reruns_nothing(harness):
     assert ran == []
 
 
+def test_a_setting_behind_a_switch_counts_only_while_the_switch_is_on(harness):
+    harness.run()
+    ran, _ = harness.run({"count": {"extra": "5"}})  # `offset` off: count never reads `extra`
+    assert ran == []
+    ran, _ = harness.run({"count": {"offset": "true", "extra": "5"}})
+    assert ran == ["count", "slow"]
+    ran, _ = harness.run({"count": {"offset": "true", "extra": "6"}})
+    assert ran == ["count", "slow"]
+
+
 def test_a_run_limits_the_thread_pools_of_loaded_libraries_and_sets_them_back(harness):
     import torch  # the toy stage reports torch's pool where the process has loaded torch
 

@@ -49,6 +49,8 @@ class Upper(Stage):
 @dataclass(frozen=True)
 class CountParams:
     factor: int = setting(1, "Multiplies the count.")
+    offset: bool = setting(False, "Add `extra` to the count.")
+    extra: int = setting(0, "Added to the count while `offset` is on (read only then).", only_if="offset")
     ledger: str = runtime("", "File that counts runs.")
 
 
@@ -63,10 +65,11 @@ class Count(Stage):
     def run(self, ctx: StageContext, params: CountParams) -> dict:
         _count_run(params.ledger, self.name)
         text = ctx.input("upper", "text.txt").read_text()
-        ctx.output("count.json").write_text(json.dumps({"count": len(text) * params.factor}))
+        count = len(text) * params.factor + (params.extra if params.offset else 0)
+        ctx.output("count.json").write_text(json.dumps({"count": count}))
         for i, word in enumerate(text.split()):
             ctx.output(f"parts/{i}.txt").write_text(word)
-        return {"count": len(text) * params.factor}
+        return {"count": count}
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,6 @@
 from dataclasses import fields
 
+from capture2mesh.engine.params import cache_relevant
 from stages.train import TrainParams, train_config
 
 
@@ -24,3 +25,11 @@ def test_auto_colour_precision_is_bfloat16_only_where_the_device_runs_it_nativel
     assert train_config(auto, native_bfloat16=False).model.color_precision == "float32"
     assert train_config(TrainParams(), native_bfloat16=True).model.color_precision == "float32"  # the default
     assert train_config(TrainParams(color_precision="float32"), native_bfloat16=True).model.color_precision == "float32"
+
+
+def test_the_plain_backbone_reads_no_hi_neus_setting_and_keys_none():
+    plain, other = TrainParams(hi_neus=False), TrainParams(hi_neus=False, buffer_resolution=64, w_geo=0.5, geo_margin=2.0)
+    assert cache_relevant(plain) == cache_relevant(other)  # one cached baseline whatever the refinement's settings
+    assert train_config(plain) == train_config(other) and not train_config(plain).hi_neus.enabled
+    assert "buffer_resolution" not in cache_relevant(plain) and "seed" in cache_relevant(plain)
+    assert cache_relevant(TrainParams(buffer_resolution=64)) != cache_relevant(TrainParams())  # Hi-NeuS on: they count
