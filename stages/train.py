@@ -98,6 +98,16 @@ class TrainParams:
     geo_margin: float = refinement(1.0, "L_cd/L_global hinge in buffer cells: pulled points nearer the pseudo-surface than this are "
                                      "left to the photometric loss (0: eqs. 7–8 as written; at w_geo 1 that cost the example 1.5 dB of "
                                      "held-out PSNR and 70 % more masked Chamfer, with the numerical gradient).")
+    geo_solid: float = refinement(
+        12.0, "Spare the L_geo pulled points on the face of a solid this many buffer cells deep (f < 0 that far behind them "
+              "along −∇f; 0: none, eqs. 7–8 as written). L_cd removes the surfaces no view sees: a ground slab's underside, "
+              "a few cells under its seen top, but also the bottom an object stands on, which the plain backbone closes "
+              "better (duck, seed 0: 10.2 % of the GT missed there against 5.7 %). 12 against 0, seeds 0–2 (ablations of "
+              "2026-12-18 on the bench of 82120d2; plain in brackets): the duck's unmasked Chamfer 0.458 against 0.672 % of "
+              "the diagonal (0.553), masked PSNR 29.89 against 29.57 dB (29.37); the example's raw Noise% 20.9 against 20.1 "
+              "(33.1), Chamfer 1.285 against 1.244 (1.897), 28.96 against 29.02 dB (28.87); the bunny's Noise 6.3 against "
+              "4.7 (14.2), Chamfer 0.669 against 0.494 (1.194), 29.37 against 29.18 dB (29.44). DTU 37 keeps more of its "
+              "thick background: Noise 12.7 against 7.1 (17.5); DTU 24 1.2 against 1.5 (1.2). 6 and 24 did about as 12.")
     geo_hinge: Literal["distance", "support"] = refinement(
         "distance", "What the L_cd/L_global hinge spares: pulled points within geo_margin cells of their target (distance), "
                     "or pulled points inside the targets' cells, with no margin elsewhere (support: a slab's unseen "
@@ -163,7 +173,7 @@ def hi_neus_config(params: TrainParams) -> HiNeusConfig:
         enabled=True, resolution=params.buffer_resolution, refresh_every=params.refresh_every,
         buffer_average=params.buffer_average, start_step=params.geo_start, stop_step=params.geo_stop,
         w_geo=params.w_geo, queries=params.geo_queries, query_band=params.geo_band, margin=params.geo_margin,
-        margin_mode=params.geo_hinge, contrast=params.geo_contrast, points=params.geo_points,
+        solid_depth=params.geo_solid, margin_mode=params.geo_hinge, contrast=params.geo_contrast, points=params.geo_points,
         targets=params.geo_targets, w_surf=params.w_surf, w_global=params.w_global,
         reverse_weight=params.geo_reverse, project_targets=params.geo_project)
 

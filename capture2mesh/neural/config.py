@@ -126,6 +126,11 @@ class HiNeusConfig:
     nothing. The pseudo-surface is known only to a cell, so near it the photometric loss alone
     places the surface; only what lies farther (surfaces no view supports) is pulled. 0: the
     equations as written."""
+    solid_depth: float = 0.0
+    """Spare the pulled points on the face of a solid this many buffer cells deep (0: none): where
+    f stays negative that far behind the point along −∇f, L_cd and L_global count nothing. A thin
+    shell's unseen side (a ground slab's underside, a few cells under its seen top) is still pulled
+    away; a solid object's unseen bottom is left to close the shape (hi_neus.within_solid)."""
     margin_mode: Literal["distance", "support"] = "distance"
     """What the hinge of L_cd / L_global spares. distance: pulled points within `margin` cells of
     their nearest target. support: pulled points inside a cell of the targets' support (contrasted

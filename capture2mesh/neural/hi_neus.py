@@ -194,6 +194,19 @@ def hinged(squared: torch.Tensor, points: torch.Tensor, support: torch.Tensor, r
     return beyond_margin(squared, config.margin * 2.0 / resolution)  # cells → unit-cube lengths
 
 
+@torch.no_grad()
+def within_solid(field: SDFField, points: torch.Tensor, gradients: torch.Tensor, depth: float,
+                 probes: int = 4) -> torch.Tensor:
+    """Whether the SDF stays negative for `depth` behind each surface point, along −∇f (probed at
+    `probes` even steps): the point lies on the face of a solid, not on a thin shell. A ground
+    slab's unseen underside has the slab's seen top a few cells above it; an object's unseen bottom
+    has the object's body above it."""
+    direction = gradients / gradients.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    steps = torch.arange(1, probes + 1, device=points.device, dtype=points.dtype) * (depth / probes)
+    behind = points[:, None, :] - steps[None, :, None] * direction[:, None, :]
+    return (field.sdf(behind.reshape(-1, 3)).reshape(len(points), probes) < 0).all(dim=1)
+
+
 def geometric_loss(field: SDFField, queries: torch.Tensor, sdf: torch.Tensor, gradients: torch.Tensor,
                    targets: torch.Tensor, state: BufferState, support: torch.Tensor, resolution: int,
                    config: HiNeusConfig) -> tuple[torch.Tensor, dict[str, float]]:
@@ -201,6 +214,10 @@ def geometric_loss(field: SDFField, queries: torch.Tensor, sdf: torch.Tensor, gr
     marks the cells the targets were drawn from (TargetSampler.support)."""
     pulled = pull(queries, sdf, gradients, config.detach_pull_gradient)
     to_targets = hinged(nearest(pulled, targets), pulled, support, resolution, config)
+    spared = None
+    if config.solid_depth > 0:  # a solid's unseen faces are left to the photometric and eikonal losses
+        spared = within_solid(field, pulled.detach(), gradients.detach(), config.solid_depth * 2.0 / resolution)
+        to_targets = torch.where(spared, torch.zeros_like(to_targets), to_targets)
     loss_cd = 0.5 * (to_targets ** 2).mean()  # eq. 7, squared distances
     if config.reverse_weight:
         loss_cd = loss_cd + 0.5 * config.reverse_weight * (
@@ -208,6 +225,8 @@ def geometric_loss(field: SDFField, queries: torch.Tensor, sdf: torch.Tensor, gr
     index, inside = cell_index(pulled, resolution)
     keep = inside & state.valid[index]  # x_q': inside the cube, in cells some ray sample reached
     loss, terms = loss_cd, {"cd": loss_cd.item(), "valid_fraction": keep.float().mean().item()}
+    if spared is not None:
+        terms["solid_fraction"] = spared.float().mean().item()
     if not (config.w_surf or config.w_global):  # both presets: neither term computed nor logged
         return loss, terms
     loss_surf = loss_global = pulled.new_tensor(0.0)

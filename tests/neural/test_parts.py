@@ -242,6 +242,28 @@ def test_l_surf_and_l_global_at_weight_zero_are_neither_computed_nor_logged():
         terms["cd"] + 0.1 * terms["surf"] + 0.1 * terms["global"], rel=1e-5)
 
 
+class _ThinShell:
+    """The SDF of a shell 0.04 thick around the sphere of radius 0.5 (a slab's seen top over its unseen side)."""
+
+    def sdf(self, x: torch.Tensor) -> torch.Tensor:
+        return (x.norm(dim=-1) - 0.5).abs() - 0.02
+
+
+def test_points_on_a_solid_are_spared_and_points_on_a_thin_shell_are_pulled():
+    field, sphere, queries, sdf, gradient, state = _pulled_onto_an_exact_sphere(500)
+    on_sphere = sphere * 0.5
+    assert hi_neus.within_solid(field, on_sphere, sphere, depth=0.3).all()  # the ball is 1.0 deep
+    assert not hi_neus.within_solid(field, on_sphere, sphere, depth=1.2).any()  # deeper than its diameter
+    assert not hi_neus.within_solid(_ThinShell(), sphere * 0.52, sphere, depth=0.1).any()
+    far_targets = sphere * 0.7  # every pulled point is pulled 0.2, past any margin
+    config = HiNeusConfig(w_surf=0.0, w_global=0.0, reverse_weight=0.0)
+    pulled, terms = hi_neus.geometric_loss(field, queries, sdf, gradient, far_targets, state, state.valid, 64, config)
+    spared, spared_terms = hi_neus.geometric_loss(field, queries, sdf, gradient, far_targets, state, state.valid, 64,
+                                                  replace(config, solid_depth=8.0))  # 8 cells of 1/32: 0.25 deep
+    assert pulled.item() > 0.01 and "solid_fraction" not in terms
+    assert spared.item() == 0.0 and spared_terms["solid_fraction"] == 1.0
+
+
 def _shell_cells(radius: float, resolution: int = 64) -> torch.Tensor:
     """R³ bool: the cells whose centres lie within a cell of the sphere of this radius."""
     centres = (torch.arange(resolution) + 0.5) / resolution * 2 - 1

@@ -7,11 +7,12 @@ from stages.train import TrainParams, train_config
 def test_the_stages_hi_neus_parameters_reach_the_library_config():
     params = TrainParams(hi_neus=True, buffer_resolution=32, refresh_every=7, geo_start=11, w_geo=0.5,
                          geo_queries="weights", geo_margin=2.0, geo_contrast=0.5, geo_points=77, w_surf=0.3, w_global=0.4,
-                         geo_reverse=0.5)
+                         geo_reverse=0.5, geo_solid=3.0)
     config = train_config(params).hi_neus
     assert (config.resolution, config.refresh_every, config.start_step) == (32, 7, 11)
     assert (config.w_geo, config.queries, config.margin, config.contrast) == (0.5, "weights", 2.0, 0.5)
     assert (config.w_surf, config.w_global, config.points, config.reverse_weight) == (0.3, 0.4, 77, 0.5)
+    assert config.solid_depth == 3.0
 
 
 def test_every_training_parameter_is_documented():
