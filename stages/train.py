@@ -83,21 +83,21 @@ class TrainParams:
                    "−0.06 / −0.24 dB on seed 1, Noise% alike (ablation of 2026-12-15): not the default.")
     geo_start: int = refinement(400, "Step at which L_geo switches on.")
     geo_stop: int = refinement(0, "Step from which L_geo is off again, the last steps left to the photometric loss (0: never). "
-                               "On the bunny, 1000 or 1200 did not bring back the PSNR L_geo cost (ablation of 2026-12-14).")
+                                  "On the bunny, 1000 or 1200 did not bring back the PSNR L_geo cost (ablation of 2026-12-14).")
     w_geo: float = refinement(1.0, "L_geo weight (eq. 12). The paper's 0.01 or 0.1 are for 300k steps; with the 1-cell margin, "
-                                "1.0 at our 1.6k steps took 50–53 % off the example's raw Noise% (held-out PSNR +0.02, −0.24, "
-                                "+0.34 dB in three benches), 22–25 % off the bunny's at 0.6–0.7 dB less PSNR (benches of "
-                                "2440e51, 44dbdfc, c2407f7).")
+                                   "1.0 at our 1.6k steps took 50–53 % off the example's raw Noise% (held-out PSNR +0.02, −0.24, "
+                                   "+0.34 dB in three benches), 22–25 % off the bunny's at 0.6–0.7 dB less PSNR (benches of "
+                                   "2440e51, 44dbdfc, c2407f7).")
     geo_queries: Literal["samples", "weights"] = refinement(
         "samples", "Ray samples pulled to the surface for L_geo: any (removes surfaces no view sees) or by rendering weight.")
     geo_band: float = refinement(0.0, "Pull only ray samples within this many buffer cells of the surface (|f|; 0: any "
-                                   "sample). Far samples mostly test whether f is a distance, and correcting it there "
-                                   "erodes thin seen surfaces nearby. 3 on the example (ablation of 2026-12-16): held-out "
-                                   "PSNR 25.44 / 25.17 dB on seeds 0 / 1 (default 25.34 / 25.12, plain 25.55 / 25.19), raw "
-                                   "Noise% 27.4 on seed 0 (default 19.8, plain 38.0): the same trade as geo_targets, not the default.")
+                                      "sample). Far samples mostly test whether f is a distance, and correcting it there "
+                                      "erodes thin seen surfaces nearby. 3 on the example (ablation of 2026-12-16): held-out "
+                                      "PSNR 25.44 / 25.17 dB on seeds 0 / 1 (default 25.34 / 25.12, plain 25.55 / 25.19), raw "
+                                      "Noise% 27.4 on seed 0 (default 19.8, plain 38.0): the same trade as geo_targets, not the default.")
     geo_margin: float = refinement(1.0, "L_cd/L_global hinge in buffer cells: pulled points nearer the pseudo-surface than this are "
-                                     "left to the photometric loss (0: eqs. 7–8 as written; at w_geo 1 that cost the example 1.5 dB of "
-                                     "held-out PSNR and 70 % more masked Chamfer, with the numerical gradient).")
+                                        "left to the photometric loss (0: eqs. 7–8 as written; at w_geo 1 that cost the example 1.5 dB of "
+                                        "held-out PSNR and 70 % more masked Chamfer, with the numerical gradient).")
     geo_solid: float = refinement(
         12.0, "Spare the L_geo pulled points on the face of a solid this many buffer cells deep (f < 0 that far behind them "
               "along −∇f; 0: none, eqs. 7–8 as written). L_cd removes the surfaces no view sees: a ground slab's underside, "
@@ -114,8 +114,8 @@ class TrainParams:
                     "underside a cell under its seen top is pulled up too). On the example (2 seeds, ablation of "
                     "2026-12-15) support gave the same Noise% and PSNR, masked PSNR +0.1 dB: not the default.")
     geo_reverse: float = refinement(0.0, "Weight of L_cd's target → pulled-point half (eq. 7, bidirectional: 1, as the full preset; "
-                                      "0: one-sided, each pulled point goes to its nearest target). 0 at the CPU budget: "
-                                      "the same held-out PSNR, Noise% and Chamfer on the example and the bunny, 2–3 ms less per step.")
+                                         "0: one-sided, each pulled point goes to its nearest target). 0 at the CPU budget: "
+                                         "the same held-out PSNR, Noise% and Chamfer on the example and the bunny, 2–3 ms less per step.")
     geo_project: bool = refinement(
         False, "Move each drawn L_geo target onto the current surface (at most a buffer cell). On the example "
                "(ablation of 2026-12-15, seeds 0 / 1): at geo_margin 1, held-out PSNR 25.46 / 25.19 dB, masked 28.68 / "
@@ -123,19 +123,19 @@ class TrainParams:
                "but PSNR 25.23 / 25.19 (the ground goes): not the default.")
     geo_points: int = refinement(1024, "Pulled points x_q per step, and targets x_t unless geo_targets is set.")
     geo_targets: int = refinement(0, "Targets x_t drawn per step (0: geo_points). More targets lie closer together on a seen "
-                                  "surface, so fewer of its points are pulled toward a target beside them. 4096 on the "
-                                  "example (ablation of 2026-12-16): held-out PSNR 25.42 / 25.16 dB on seeds 0 / 1 (default "
-                                  "25.34 / 25.12, plain 25.55 / 25.19), but raw Noise% 27.2 on seed 0 (default 19.8, plain "
-                                  "38.0): not the default.")
+                                     "surface, so fewer of its points are pulled toward a target beside them. 4096 on the "
+                                     "example (ablation of 2026-12-16): held-out PSNR 25.42 / 25.16 dB on seeds 0 / 1 (default "
+                                     "25.34 / 25.12, plain 25.55 / 25.19), but raw Noise% 27.2 on seed 0 (default 19.8, plain "
+                                     "38.0): not the default.")
     geo_contrast: float = refinement(1.0, "δ of the buffer's contrast w' = max(w + δ(w − mean w), 0) before targets are drawn "
-                                       "(0: targets follow the averaged weights as they are).")
+                                          "(0: targets follow the averaged weights as they are).")
     w_surf: float = refinement(0.0, "Weight of L_surf (eq. 9: pulled points should have f = 0) inside L_geo. 0 by default: at our "
-                                 "budgets 0.1 cost 0.5 dB of the object's PSNR and raised its masked Chamfer by 12 %.")
+                                    "budgets 0.1 cost 0.5 dB of the object's PSNR and raised its masked Chamfer by 12 %.")
     w_global: float = refinement(0.0, "Weight of L_global (eq. 8: the buffer's |f| should match the distance to the targets) inside "
-                                   "L_geo. 0 by default: at 0.1, on the example's seeds 0–2 and the bunny's 0–1 (ablation of "
-                                   "2026-12-16), the object's held-out PSNR was 0.09 dB lower on average and the example's masked "
-                                   "Chamfer 7–8 % higher on seeds 0 and 2; Noise% was lower (example seed 0: 32.9 % against 38.7 %, "
-                                   "plain 56.2 %; DTU 37: 7.37 % against 9.33 %, plain 16.72 %, benches of a1f2502 and fd1ffaa).")
+                                      "L_geo. 0 by default: at 0.1, on the example's seeds 0–2 and the bunny's 0–1 (ablation of "
+                                      "2026-12-16), the object's held-out PSNR was 0.09 dB lower on average and the example's masked "
+                                      "Chamfer 7–8 % higher on seeds 0 and 2; Noise% was lower (example seed 0: 32.9 % against 38.7 %, "
+                                      "plain 56.2 %; DTU 37: 7.37 % against 9.33 %, plain 16.72 %, benches of a1f2502 and fd1ffaa).")
     image_max_side: int = setting(320, "Training images are resized to this longest side.")
     seed: int = setting(0, "Random seed.")
     device: Literal["auto", "cpu", "cuda"] = runtime("auto", "auto: CUDA when available, else the CPU.")
@@ -173,8 +173,8 @@ def hi_neus_config(params: TrainParams) -> HiNeusConfig:
         enabled=True, resolution=params.buffer_resolution, refresh_every=params.refresh_every,
         buffer_average=params.buffer_average, start_step=params.geo_start, stop_step=params.geo_stop,
         w_geo=params.w_geo, queries=params.geo_queries, query_band=params.geo_band, margin=params.geo_margin,
-        solid_depth=params.geo_solid, margin_mode=params.geo_hinge, contrast=params.geo_contrast, points=params.geo_points,
-        targets=params.geo_targets, w_surf=params.w_surf, w_global=params.w_global,
+        solid_depth=params.geo_solid, margin_mode=params.geo_hinge, contrast=params.geo_contrast,
+        points=params.geo_points, targets=params.geo_targets, w_surf=params.w_surf, w_global=params.w_global,
         reverse_weight=params.geo_reverse, project_targets=params.geo_project)
 
 
