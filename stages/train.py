@@ -100,7 +100,7 @@ class TrainParams:
                                         "held-out PSNR and 70 % more masked Chamfer, with the numerical gradient).")
     geo_solid: float = refinement(
         12.0, "Spare the L_geo pulled points on the face of a solid this many buffer cells deep (f < 0 that far behind them "
-              "along −∇f; 0: none, eqs. 7–8 as written). L_cd removes the surfaces no view sees: a ground slab's underside, "
+              "along −∇f; 0: none, as the paper). L_cd removes the surfaces no view sees: a ground slab's underside, "
               "a few cells under its seen top, but also the bottom an object stands on, which the plain backbone closes "
               "better (duck, seed 0: 10.2 % of the GT missed there against 5.7 %). 12 against 0, seeds 0–2 (ablations of "
               "2026-12-18 on the bench of 82120d2; plain in brackets): the duck's unmasked Chamfer 0.458 against 0.672 % of "
