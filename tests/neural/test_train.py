@@ -51,12 +51,14 @@ def test_training_is_reproducible_and_learns(unit_capture, tmp_path):
     assert first.pixels_outside_sphere_percent == 0.0  # this capture's sphere fills every frame
 
 
-def test_training_gives_the_same_model_on_one_and_on_two_threads(unit_capture, tmp_path):
+@pytest.mark.parametrize("color_precision", ["float32", "bfloat16"])
+def test_training_gives_the_same_model_on_one_and_on_two_threads(unit_capture, tmp_path, color_precision):
     # Steps large enough that PyTorch splits their sums and elementwise ops between threads (over
     # 32k elements: ~37k SDF samples, their colours, 16k background samples), with Hi-NeuS on.
-    # The SDF network is the preview preset's ReLU one, which runs on the compiled kernels.
+    # The SDF network is the preview preset's ReLU one, which runs on the compiled kernels; the
+    # colour network's bfloat16 path is the one `auto` picks where the CPU runs bfloat16 natively.
     config = replace(TINY, steps=12, rays_per_step=1024, checkpoint_every=100,
-                     model=replace(TINY.model, activation="relu"),
+                     model=replace(TINY.model, activation="relu", color_precision=color_precision),
                      render=replace(TINY.render, coarse_samples=24, fine_samples=12, background_samples=16))
     models, threads = [], torch.get_num_threads()
     try:
