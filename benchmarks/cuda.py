@@ -147,13 +147,16 @@ def check(capture: Path, out: Path, minutes: float, device: torch.device) -> Non
     print(json.dumps(report["short_training"]), flush=True)
     report["full_preset"] = full_preset_training(capture, minutes, device, *((2, 3) if smoke else ()))
     report["parity_ok"] = all(value < 1e-3 for value in parity.values())
-    report["both_learn"] = all(run["last_loss"] < run["first_loss"] for run in report["short_training"])
+    # 12 steps are too few to learn (the loss is still at its start; 60 steps took DTU 24's from 0.30
+    # to 0.11 on the CPU): a smoke run does not judge it
+    report["both_learn"] = None if smoke else all(run["last_loss"] < run["first_loss"] for run in report["short_training"])
     out.mkdir(parents=True, exist_ok=True)
     (out / "cuda.json").write_text(json.dumps(report, indent=2) + "\n")
     full = report["full_preset"]
     lines = [f"# CUDA check {report['date']}", "", f"- GPU: {report['gpu']}, torch {report['torch']}",
              f"- capture: {capture}", f"- parity (max |CPU − CUDA|): {parity} → {'ok' if report['parity_ok'] else 'FAILED'}",
-             f"- short training, both devices learn: {report['both_learn']} ({report['short_training']})",
+             f"- short training, both devices learn: {'not judged (smoke run)' if smoke else report['both_learn']} "
+             f"({report['short_training']})",
              (f"- full preset: {full['steps']} of {full['preset_steps']} steps in {full['seconds']} s, "
               f"{full['steps_per_second']} steps/s, {full['samples_per_second']:.0f} samples/s, "
               f"peak {full['peak_gpu_memory_gb']} GB, held-out PSNR {full['psnr_holdout']}")]
