@@ -97,7 +97,9 @@ class TrainParams:
                                       "Noise% 27.4 on seed 0 (default 19.8, plain 38.0): the same trade as geo_targets, not the default.")
     geo_margin: float = refinement(1.0, "L_cd/L_global hinge in buffer cells: pulled points nearer the pseudo-surface than this are "
                                         "left to the photometric loss (0: eqs. 7–8 as written; at w_geo 1 that cost the example 1.5 dB of "
-                                        "held-out PSNR and 70 % more masked Chamfer, with the numerical gradient).")
+                                        "held-out PSNR and 70 % more masked Chamfer, with the numerical gradient). "
+                                        "1.5 with geo_solid (ablations `…-s26-margin15*.md`): the object's PSNR −0.45 "
+                                        "to +0.10 dB over 6 scene-seeds, Chamfer and Noise removal mostly a little worse.")
     geo_solid: float = refinement(
         12.0, "Spare the L_geo pulled points on the face of a solid this many buffer cells deep (f < 0 that far behind them "
               "along −∇f; 0: none, as the paper). L_cd removes the surfaces no view sees: a ground slab's underside, "
