@@ -24,8 +24,9 @@ class CleanupParams:
     close_bottom: bool = setting(True, "Close the object's foot, left open where the ground was cut away, with a "
                                        "flat cap on the floor (a watertight bottom).")
     floor_unseen_bottom: bool = setting(True, "Set the object's bottom onto the floor where neither it nor the floor "
-                                              "under it is in any view (Hi-NeuS carves an unseen bottom off the floor). "
-                                              "A ball flattens only within about a quarter of its radius of the contact, "
+                                              "under it is in any view (Hi-NeuS at train.geo_solid=0 carves an unseen "
+                                              "bottom off the floor; at the default it lowered no vertex on the bench's example, "
+                                              "duck and bunny). A ball flattens only within about a quarter of its radius of the contact, "
                                               "as the cameras see the floor farther out; false keeps the bottom as trained.")
 
 
