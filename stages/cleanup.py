@@ -25,9 +25,10 @@ class CleanupParams:
                                        "flat cap on the floor (a watertight bottom).")
     floor_unseen_bottom: bool = setting(True, "Set the object's bottom onto the floor where neither it nor the floor "
                                               "under it is in any view (Hi-NeuS at train.geo_solid=0 carves an unseen "
-                                              "bottom off the floor; at the default it lowered no vertex on the bench's example, "
-                                              "duck and bunny). A ball flattens only within about a quarter of its radius of the contact, "
-                                              "as the cameras see the floor farther out; false keeps the bottom as trained.")
+                                              "bottom off the floor; at the default it lowered no vertex on the bench's "
+                                              "example, duck and bunny). A ball flattens only within about a quarter of "
+                                              "its radius of the contact, as the cameras see the floor farther out; "
+                                              "false keeps the bottom as trained.")
 
 
 SUPPORT_DISTANCE = 0.02

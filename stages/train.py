@@ -111,8 +111,8 @@ class TrainParams:
               "4.7 (14.2), Chamfer 0.669 against 0.494 (1.194), 29.37 against 29.18 dB (29.44). DTU 37 keeps more of its "
               "thick background: Noise 12.7 against 7.1 (17.5); DTU 24 1.2 against 1.5 (1.2). 6 and 24 did about as 12. "
               "Most of that background is seen (85 % of its solid faces by some camera), but sparing only the faces whose "
-              "query lies in shadow took back a third of it (10.7 %) and lost all the duck gained (0.665 %): the duck "
-              "gains by its seen faces too (ablations `…-s26-shadow*.md`).")
+              "query lies in shadow took back a third of it (10.7 %) and lost all the duck gained (its Chamfer 0.665 %): "
+              "the duck gains by its seen faces too (ablations `…-s26-shadow*.md`).")
     geo_hinge: Literal["distance", "support"] = refinement(
         "distance", "What the L_cd/L_global hinge spares: pulled points within geo_margin cells of their target (distance), "
                     "or pulled points inside the targets' cells, with no margin elsewhere (support: a slab's unseen "
