@@ -289,12 +289,12 @@ def list_pipelines(
         return
     for name, info in data.items():
         table = Table(title=f"preset {name}: {info['description']}", show_lines=False)
-        for column in ("stage.param", "value", "type", "cache", "help"):
+        for column in ("stage.param", "value", "type", "range", "cache", "help"):
             table.add_column(column)
         for stage_info in info["stages"]:
             for row in stage_info["params"]:
                 table.add_row(f"{stage_info['stage']}.{row['name']}", str(row["value"]), row["type"],
-                              _cache_column(row), row["help"])
+                              row["range"], _cache_column(row), row["help"])
         session.console.print(table)
 
 

@@ -15,12 +15,14 @@ from capture2mesh.engine import Stage, StageContext, runtime, setting
 
 @dataclass(frozen=True)
 class BakeParams:
-    texture_size: int = setting(1024, "Albedo texture side in texels (1024, 2048 or 4096).")
+    texture_size: int = setting(1024, "Albedo texture side in texels (1024, 2048 or 4096).", minimum=64, maximum=8192)
     colour_source: Literal["network", "vertex"] = setting(
         "network", "network: the colour network at each texel's surface point, seen head-on; "
                    "vertex: the mesh's vertex colours, interpolated.")
-    max_atlas_faces: int = setting(50000, "Larger meshes are decimated to this before the atlas (xatlas crashed at 81k here).")
-    atlas_timeout_s: float = runtime(300.0, "The atlas process is stopped after this long, and vertex colours are used.")
+    max_atlas_faces: int = setting(50000, "Larger meshes are decimated to this before the atlas (xatlas crashed at 81k here).",
+                                   minimum=1000, maximum=1_000_000)
+    atlas_timeout_s: float = runtime(300.0, "The atlas process is stopped after this long, and vertex colours are used.",
+                                     minimum=1, maximum=86400)
     device: Literal["auto", "cpu", "cuda"] = runtime("auto", "auto: CUDA when available, else the CPU.")
 
 

@@ -15,12 +15,14 @@ from capture2mesh.errors import StageFailed
 class CleanupParams:
     detail: Literal["xr", "preview", "reduced", "medium", "full"] = setting(
         "preview", "Face budget: xr 10k, preview 25k, reduced 50k, medium 100k, full 250k.")
-    centre_radius: float = setting(0.5, "A kept part must come this close to the centre of interest (unit radii).")
+    centre_radius: float = setting(0.5, "A kept part must come this close to the centre of interest (unit radii).",
+                                   minimum=0, maximum=2)
     ground: Literal["auto", "none"] = setting(
         "auto", "auto: cut the ground found from the sparse points, else the mesh's largest plane below the "
                 "object; none: cut no ground (an object on a wall, hung or held up).")
-    ground_band: float = setting(0.02, "Faces within this height of the ground plane are the ground.")
-    smooth_steps: int = setting(0, "Taubin smoothing iterations (0 = none).")
+    ground_band: float = setting(0.02, "Faces within this height of the ground plane are the ground.",
+                                 minimum=0, maximum=0.5)
+    smooth_steps: int = setting(0, "Taubin smoothing iterations (0 = none).", minimum=0, maximum=100)
     close_bottom: bool = setting(True, "Close the object's foot, left open where the ground was cut away, with a "
                                        "flat cap on the floor (a watertight bottom).")
     floor_unseen_bottom: bool = setting(True, "Set the object's bottom onto the floor where neither it nor the floor "

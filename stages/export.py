@@ -17,7 +17,8 @@ from capture2mesh.errors import StageFailed
 
 @dataclass(frozen=True)
 class ExportParams:
-    known_height_m: float = setting(0.0, "The object's real height in metres (0: use normalize.known_length, else unit = capture radius).")
+    known_height_m: float = setting(0.0, "The object's real height in metres (0: use normalize.known_length, else unit = capture radius).",
+                                    minimum=0, maximum=1000)
 
 
 class ExportStage(Stage):

@@ -14,8 +14,8 @@ from capture2mesh.errors import StageFailed
 
 @dataclass(frozen=True)
 class ExtractParams:
-    resolution: int = setting(256, "Marching-cubes resolution over [−1, 1]³ (512 for full).")
-    block: int = setting(8, "Fine cells per coarse cell of the sparse evaluation.")
+    resolution: int = setting(256, "Marching-cubes resolution over [−1, 1]³ (512 for full).", minimum=16, maximum=2048)
+    block: int = setting(8, "Fine cells per coarse cell of the sparse evaluation.", minimum=1, maximum=64)
     device: Literal["auto", "cpu", "cuda"] = runtime("auto", "auto: CUDA when available, else the CPU.")
 
 

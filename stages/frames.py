@@ -19,16 +19,31 @@ from capture2mesh.errors import InputError
 
 @dataclass(frozen=True)
 class FramesParams:
-    target_frames: int = setting(60, "How many frames to keep, spread over the whole capture.")
-    max_side: int = setting(640, "Longest image side after resizing, in pixels.")
-    min_frames: int = setting(20, "Fewer usable frames than this is an error (too few views to reconstruct).")
-    min_duration_s: float = setting(3.0, "A video shorter than this is too short to orbit an object.")
-    blur_ratio: float = setting(0.35, "Reject a frame whose sharpness is below this fraction of the capture's median.")
-    duplicate_threshold: float = setting(1.0, "Mean grey-level difference (0–255) below which a frame repeats the previous one.")
-    dark: float = setting(20.0, "Mean grey level below which a frame is underexposed.")
-    bright: float = setting(235.0, "Mean grey level above which a frame is overexposed.")
-    max_clipped: float = setting(0.5, "Largest fraction of pure black/white pixels in a usable frame.")
-    threads: int = runtime(0, "OpenCV threads (0: the run's --threads, else all cores).")
+    target_frames: int = setting(60, "How many frames to keep, spread over the whole capture.",
+                                 minimum=2, maximum=10000)
+    max_side: int = setting(640, "Longest image side after resizing, in pixels.", minimum=64, maximum=8192)
+    min_frames: int = setting(20, "Fewer usable frames than this is an error (too few views to reconstruct).",
+                              minimum=2, maximum=10000)
+    min_duration_s: float = setting(3.0, "A video shorter than this is too short to orbit an object.",
+                                    minimum=0, maximum=3600)
+    blur_ratio: float = setting(0.35, "Reject a frame whose sharpness is below this fraction of the capture's median.",
+                                minimum=0, maximum=1)
+    duplicate_threshold: float = setting(1.0, "Mean grey-level difference (0–255) below which a frame repeats the previous one.",
+                                         minimum=0, maximum=255)
+    dark: float = setting(20.0, "Mean grey level below which a frame is underexposed.", minimum=0, maximum=254)
+    bright: float = setting(235.0, "Mean grey level above which a frame is overexposed.", minimum=1, maximum=255)
+    max_clipped: float = setting(0.5, "Largest fraction of pure black/white pixels in a usable frame.",
+                                 minimum=0, maximum=1)
+    threads: int = runtime(0, "OpenCV threads (0: the run's --threads, else all cores).", minimum=0, maximum=1024)
+
+    def __post_init__(self) -> None:
+        if self.target_frames < self.min_frames:
+            raise InputError(f"frames.target_frames ({self.target_frames}) is below frames.min_frames "
+                             f"({self.min_frames}): no capture could pass.",
+                             "Raise frames.target_frames or lower frames.min_frames.")
+        if self.dark >= self.bright:
+            raise InputError(f"frames.dark ({self.dark:g}) is not below frames.bright ({self.bright:g}): every "
+                             "frame would be under- or overexposed.", "Keep frames.dark below frames.bright.")
 
 
 class FramesStage(Stage):
@@ -76,7 +91,7 @@ class FramesStage(Stage):
         if len(kept) < params.min_frames:
             reasons = {capture.REASONS[k]: v for k, v in selection.rejected.items() if v and k != "not_chosen"}
             raise InputError(
-                f"Only {len(kept)} usable frames in {source.name} ({selection.source_frames} in the "
+                f"Only {len(kept)} usable frame{'' if len(kept) == 1 else 's'} in {source.name} ({selection.source_frames} in the "
                 f"source; rejected: {reasons or 'none'}); at least {params.min_frames} are needed.",
                 "Record a longer, slower orbit around the object in good light (10–30 s), "
                 "or add more images.",

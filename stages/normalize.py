@@ -18,11 +18,13 @@ from capture2mesh.engine.report import Section, image_file
 
 @dataclass(frozen=True)
 class NormalizeParams:
-    margin: float = setting(1.15, "Unit-sphere radius over the object's robust radius.")
-    look_at_fraction: float = setting(0.6, "Sparse points farther than this × camera distance from the look-at point are scenery.")
-    min_track_length: int = setting(3, "Sparse points seen in fewer images are ignored.")
+    margin: float = setting(1.15, "Unit-sphere radius over the object's robust radius.", minimum=1, maximum=4)
+    look_at_fraction: float = setting(0.6, "Sparse points farther than this × camera distance from the look-at point are scenery.",
+                                      minimum=0.05, maximum=10)
+    min_track_length: int = setting(3, "Sparse points seen in fewer images are ignored.", minimum=2, maximum=1000)
     use_given_sphere: bool = setting(True, "Keep the normalization a NeuS/DTU capture ships (its scale_mat) instead of computing one.")
-    known_length: float = setting(0.0, "Optional: the object's real height in metres, stored for the export (0 = unknown).")
+    known_length: float = setting(0.0, "Optional: the object's real height in metres, stored for the export (0 = unknown).",
+                                  minimum=0, maximum=1000)
 
 
 class NormalizeStage(Stage):

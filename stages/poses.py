@@ -17,23 +17,30 @@ from capture2mesh.errors import InputError
 class PosesParams:
     camera_model: Literal["SIMPLE_RADIAL", "OPENCV", "RADIAL", "PINHOLE"] = setting(
         "SIMPLE_RADIAL", "One camera shared by all frames; undistorted to PINHOLE afterwards.")
-    overlap: int = setting(10, "Sequential matching: each frame is matched with this many following ones.")
-    loop_pairs: int = setting(8, "The first and last N frames are matched too, closing a 360° orbit.")
-    exhaustive_below: int = setting(60, "Unordered image sets smaller than this are matched exhaustively.")
-    max_features: int = setting(8192, "SIFT features per image at most.")
+    overlap: int = setting(10, "Sequential matching: each frame is matched with this many following ones.",
+                           minimum=1, maximum=10000)
+    loop_pairs: int = setting(8, "The first and last N frames are matched too, closing a 360° orbit.",
+                              minimum=0, maximum=10000)
+    exhaustive_below: int = setting(60, "Unordered image sets smaller than this are matched exhaustively.",
+                                    minimum=0, maximum=100_000)
+    max_features: int = setting(8192, "SIFT features per image at most.", minimum=256, maximum=65536)
     domain_size_pooling: bool = setting(True, "DSP-SIFT: more matches on weakly textured objects, ~40 % slower extraction.")
-    min_pose_inliers: int = setting(15, "Feature inliers needed to register one more frame (COLMAP's default: 30).")
-    min_init_inliers: int = setting(50, "Inliers needed for the initial frame pair (COLMAP's default: 100).")
-    min_registered: float = setting(0.4, "Fail when fewer than this fraction of frames get a pose.")
-    warn_registered: float = setting(0.8, "Warn when fewer than this fraction of frames get a pose.")
-    seed: int = setting(0, "Random seed of the mapper.")
+    min_pose_inliers: int = setting(15, "Feature inliers needed to register one more frame (COLMAP's default: 30).",
+                                    minimum=4, maximum=10000)
+    min_init_inliers: int = setting(50, "Inliers needed for the initial frame pair (COLMAP's default: 100).",
+                                    minimum=4, maximum=10000)
+    min_registered: float = setting(0.4, "Fail when fewer than this fraction of frames get a pose.",
+                                    minimum=0, maximum=1)
+    warn_registered: float = setting(0.8, "Warn when fewer than this fraction of frames get a pose.",
+                                     minimum=0, maximum=1)
+    seed: int = setting(0, "Random seed of the mapper.", minimum=0, maximum=2_147_483_647)
     reproducible: bool = setting(
         True, "Match, verify and map on one thread (SIFT extraction still on all): the same poses on every run, "
               "whatever the thread count. False runs them on `threads` too, faster on many cores, but a few frame "
               "pairs' RANSAC inliers then change from run to run, and with them the poses and the meshes trained on "
               "them (example: matching 2.6 s on 2 threads, 3.2 s on one).")
     threads: int = runtime(-1, "COLMAP threads (-1: the run's --threads, else all cores); with `reproducible`, "
-                               "they change no pose.")
+                               "they change no pose.", minimum=-1, maximum=1024)
 
 
 class PosesStage(Stage):

@@ -5,6 +5,8 @@ from pathlib import Path
 
 import pytest
 
+import capture2mesh  # noqa: F401  (sets MKL_CBWR before a test module loads torch)
+
 SHARED = Path(os.environ.get("CAPTURE2MESH_SHARED") or Path(__file__).resolve().parents[1].parent / "shared")
 """The shared data folder: `../shared` beside the checkout, or $CAPTURE2MESH_SHARED."""
 

@@ -20,17 +20,54 @@ from capture2mesh.errors import InputError
 _CACHE_KEY = "cache_key"
 _HELP = "help"
 _ONLY_IF = "only_if"
+_RANGE = "range"
+
+Bound = float | None
 
 
-def setting(default: Any, help: str, only_if: str | None = None) -> Any:
+def setting(default: Any, help: str, only_if: str | None = None, *,
+            minimum: Bound = None, maximum: Bound = None) -> Any:
     """A parameter that changes the stage's result: part of the cache key (while the boolean
     setting named by `only_if`, if any, is true)."""
-    return dataclasses.field(default=default, metadata={_CACHE_KEY: True, _HELP: help, _ONLY_IF: only_if})
+    return dataclasses.field(default=default, metadata={_CACHE_KEY: True, _HELP: help, _ONLY_IF: only_if,
+                                                        _RANGE: (minimum, maximum)})
 
 
-def runtime(default: Any, help: str) -> Any:
+def runtime(default: Any, help: str, *, minimum: Bound = None, maximum: Bound = None) -> Any:
     """A parameter that only changes how the stage runs (speed, logging), never its result."""
-    return dataclasses.field(default=default, metadata={_CACHE_KEY: False, _HELP: help})
+    return dataclasses.field(default=default, metadata={_CACHE_KEY: False, _HELP: help,
+                                                        _RANGE: (minimum, maximum)})
+
+
+def value_range(field: dataclasses.Field) -> tuple[Bound, Bound]:
+    """The (minimum, maximum) a field declared; (None, None) for one that declared none."""
+    return field.metadata.get(_RANGE, (None, None))
+
+
+def range_text(field: dataclasses.Field) -> str:
+    """The range in words ("1 to 100000", "≥ 0"), or "" when the field declared none."""
+    low, high = (_number_text(bound) for bound in value_range(field))
+    if low and high:
+        return f"{low} to {high}"
+    if low:
+        return f"≥ {low}"
+    return f"≤ {high}" if high else ""
+
+
+def _number_text(value: Bound) -> str:
+    if value is None:
+        return ""
+    return f"{int(value):,}" if float(value).is_integer() else f"{value:g}"
+
+
+def _check_range(field: dataclasses.Field, value: Any, where: str) -> None:
+    low, high = value_range(field)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return
+    if (low is not None and value < low) or (high is not None and value > high) or value != value:
+        raise InputError(f"Bad value {value!r} for '{where}': the valid range is {range_text(field)}.",
+                         f"Set '{where}' within that range, or leave it out for its default "
+                         f"({field.default!r}).")
 
 
 def describe(params_type: type) -> list[dict[str, Any]]:
@@ -45,6 +82,7 @@ def describe(params_type: type) -> list[dict[str, Any]]:
                 "default": field.default,
                 "invalidates_cache": field.metadata.get(_CACHE_KEY, True),
                 "only_if": field.metadata.get(_ONLY_IF),
+                "range": range_text(field),
                 "help": field.metadata.get(_HELP, ""),
             }
         )
@@ -86,7 +124,7 @@ def to_jsonable(value: Any) -> Any:
 def build(params_type: type, values: dict[str, Any], where: str) -> Any:
     """Make a params instance from already-typed values (a preset) or strings (the CLI)."""
     hints = typing.get_type_hints(params_type)
-    known = {f.name for f in dataclasses.fields(params_type)}
+    known = {f.name: f for f in dataclasses.fields(params_type)}
     converted = {}
     for name, value in values.items():
         if name not in known:
@@ -95,6 +133,7 @@ def build(params_type: type, values: dict[str, Any], where: str) -> Any:
                 f"Valid parameters of '{where}': {', '.join(sorted(known))}.",
             )
         converted[name] = parse_value(hints[name], value, f"{where}.{name}")
+        _check_range(known[name], converted[name], f"{where}.{name}")
     return params_type(**converted)
 
 
