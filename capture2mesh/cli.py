@@ -18,7 +18,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from capture2mesh import __version__
+from capture2mesh import __version__, writable
 from capture2mesh.engine import params as params_mod
 from capture2mesh.engine.manifest import write_json_atomic
 from capture2mesh.engine.report import REPORT, brief_figures, write_report
@@ -178,18 +178,25 @@ def run(
     overrides = parse_overrides(set_)
     configured = pipeline.configure(overrides)
     targets = _targets(out, formats)
+    names = [item.name for item in configured]
     for target in targets:
         _check_out(pipeline.products, target, preset_name, configured[-1].name)
+        made_by = pipeline.products[target.suffix.lower()][0]
+        if until in names and names.index(until) < names.index(made_by):
+            raise InputError(f"--out {target} is made by the '{made_by}' stage, which --until {until} does not reach.",
+                             f"Leave out --out (the artifacts are in the work directory), or --until {until}.")
+        writable.check_file(target, "--out")
     workdir = work or Path("capture2mesh-work") / input.stem
+    writable.check_folder(workdir, "--work")
     record = RunRecord(source=str(input.resolve()), preset=preset_name, overrides=overrides)
     options = RunOptions(until=until, from_stage=from_stage, force=tuple(force), threads=threads,
                          show_progress=not session.quiet)
-    try:
-        run_pipeline(configured, workdir, record, options, session.console,
-                     on_stage=_on_stage(session, summary, {"workdir": str(workdir), "preset": preset_name}))
-    finally:
-        report = _write_report(session, workdir, configured, record)
-    for target in targets if until is None else []:
+    reports: list[Optional[Path]] = []
+    run_pipeline(configured, workdir, record, options, session.console,
+                 on_stage=_on_stage(session, summary, {"workdir": str(workdir), "preset": preset_name}),
+                 on_finish=lambda: reports.append(_write_report(session, workdir, configured, record)))
+    report = reports[0] if reports else None
+    for target in targets:
         stage, artifact = pipeline.products[target.suffix.lower()]
         produced = workdir / stage / record.keys[stage][:12] / artifact
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -218,10 +225,10 @@ def stage(
     configured = load_preset(record.preset).configure(merged)
     record.overrides = merged
     options = RunOptions(threads=threads, show_progress=not session.quiet)
-    try:
-        run_pipeline(configured, work, record, options, session.console, on_stage=_print_outcome(session), only=name)
-    finally:
-        report = _write_report(session, work, configured, record)
+    reports: list[Optional[Path]] = []
+    run_pipeline(configured, work, record, options, session.console, on_stage=_print_outcome(session), only=name,
+                 on_finish=lambda: reports.append(_write_report(session, work, configured, record)))
+    report = reports[0] if reports else None
     if report is not None:
         session.console.print(f"report: {report}")
 

@@ -23,6 +23,7 @@ from rich.console import Console
 from capture2mesh import __version__
 from capture2mesh.engine import params as params_mod
 from capture2mesh.engine.context import StageContext
+from capture2mesh.engine.lock import die_with_parent, share_with_child
 from capture2mesh.engine.manifest import (
     FAILED, LOG, MANIFEST, RUNNING, SUCCESS, output_digests, read_json, write_json_atomic,
 )
@@ -167,8 +168,12 @@ def _run_body(job: StageJob, out: Path, console: Console) -> dict[str, Any]:
         _close_logger(logger)
 
 
-def _child_main(job: StageJob, out: Path, terminal_is_tty: bool, result_path: Path) -> None:
-    """Entry point of an isolated stage's child process (spawned: a fresh interpreter)."""
+def _child_main(job: StageJob, out: Path, terminal_is_tty: bool, result_path: Path, parent_pid: int) -> None:
+    """Entry point of an isolated stage's child process (spawned: a fresh interpreter). It dies with
+    the run that started it and holds the run's work-directory lock while it lives."""
+    die_with_parent(parent_pid)
+    if share_with_child(job.final_dir.parent.parent) is None:
+        os._exit(1)  # the run that started this process no longer holds its work directory
     terminal = os.fdopen(os.dup(1), "w", buffering=1)
     log_fd = os.open(out / LOG, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     os.dup2(log_fd, 1)  # C libraries (glog, COLMAP) write here: into the stage log
@@ -182,7 +187,7 @@ def _child_main(job: StageJob, out: Path, terminal_is_tty: bool, result_path: Pa
 def _run_isolated(job: StageJob, out: Path, console: Console) -> dict[str, Any]:
     result_path = out / ".result.json"
     context = multiprocessing.get_context("spawn")
-    child = context.Process(target=_child_main, args=(job, out, console.is_terminal, result_path))
+    child = context.Process(target=_child_main, args=(job, out, console.is_terminal, result_path, os.getpid()))
     sys.stdout.flush()
     child.start()
     try:

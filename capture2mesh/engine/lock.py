@@ -1,36 +1,30 @@
-"""A lock on a work directory: one run at a time; a lock left by a dead process is taken over."""
+"""A lock on a work directory: one run at a time, held by the run and by every stage process it starts.
+
+The lock is the kernel's flock on `<work>/.lock`: it is released the moment its holders die, so a
+killed run leaves no lock to take over by hand, and two runs that find a stale file cannot both
+enter. The run takes it exclusively, writes who it is into the file, then shares it with its stage
+child processes (`share_with_child`); a new run is refused while any of them still holds it, so it
+never starts beside a child that outlived its parent and still writes. A child also asks the kernel
+to kill it when its parent dies (`die_with_parent`).
+"""
 
 from __future__ import annotations
 
+import ctypes
+import errno
+import fcntl
 import json
 import os
+import signal
 import socket
+import sys
 import time
 from pathlib import Path
 
-from capture2mesh.errors import WorkdirLocked
+from capture2mesh.errors import InputError, WorkdirLocked
 
 LOCK_NAME = ".lock"
-
-
-def _process_start_time(pid: int) -> str | None:
-    """The kernel's start time of `pid` (tells a reused pid from the original), if readable."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    return stat.rsplit(")", 1)[1].split()[19]
-
-
-def _alive(pid: int, start_time: str | None) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    current = _process_start_time(pid)
-    return start_time is None or current is None or current == start_time
+_PR_SET_PDEATHSIG = 1
 
 
 class WorkdirLock:
@@ -39,54 +33,96 @@ class WorkdirLock:
     def __init__(self, workdir: Path) -> None:
         self.path = workdir / LOCK_NAME
         self.held = False
+        self._fd: int | None = None
 
     def __enter__(self) -> "WorkdirLock":
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        me = {
-            "pid": os.getpid(),
-            "host": socket.gethostname(),
-            "start_time": _process_start_time(os.getpid()),
-            "since": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        }
-        # Written whole to a private file first, then linked into place: os.link fails when the
-        # lock exists, so a reader never sees a half-written lock.
-        private = self.path.with_name(f"{LOCK_NAME}.{os.getpid()}")
-        private.write_text(json.dumps(me))
         try:
-            for _ in range(3):
-                try:
-                    os.link(private, self.path)
-                except FileExistsError:
-                    self._take_over_if_stale()
-                    continue
-                self.held = True
-                return self
-        finally:
-            private.unlink(missing_ok=True)
-        raise WorkdirLocked(f"Could not lock the work directory {self.path.parent}.", "Try again.")
-
-    def _take_over_if_stale(self) -> None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd = _open_locked(self.path, fcntl.LOCK_EX)
+        except OSError as error:
+            raise _unwritable(self.path.parent, error) from None
+        if fd is None:
+            raise _busy(self.path)
         try:
-            owner = json.loads(self.path.read_text())
-        except (OSError, ValueError):
-            owner = {}
-        if owner.get("host") == socket.gethostname() and owner.get("pid"):
-            if _alive(int(owner["pid"]), owner.get("start_time")):
-                raise WorkdirLocked(
-                    f"Another capture2mesh run (pid {owner['pid']}, since {owner.get('since')}) "
-                    f"is using the work directory {self.path.parent}.",
-                    "Wait for it to finish, or use another --work directory.",
-                )
-        elif owner.get("host"):
-            raise WorkdirLocked(
-                f"The work directory {self.path.parent} is locked by a run on host "
-                f"'{owner['host']}' (pid {owner.get('pid')}).",
-                f"If no run is active there, delete {self.path} and try again.",
-            )
-        # A dead owner on this host (or an unreadable lock file): take it over.
-        self.path.unlink(missing_ok=True)
+            os.ftruncate(fd, 0)
+            os.write(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                                     "since": time.strftime("%Y-%m-%dT%H:%M:%S%z")}).encode())
+            # Shared from now on, so that this run's stage processes can hold it too; a run that
+            # slipped in between (the change is not atomic) makes this fail, and that run wins.
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except OSError as error:
+            os.close(fd)
+            if error.errno in (errno.EWOULDBLOCK, errno.EAGAIN):
+                raise _busy(self.path) from None
+            raise _unwritable(self.path.parent, error) from None
+        self._fd, self.held = fd, True
+        return self
 
     def __exit__(self, *exc: object) -> None:
-        if self.held:
-            self.path.unlink(missing_ok=True)
-            self.held = False
+        if self.held and self._fd is not None:
+            self.path.unlink(missing_ok=True)  # before the release: a waiter then finds the file gone
+            os.close(self._fd)
+            self._fd, self.held = None, False
+
+
+def _open_locked(path: Path, how: int) -> int | None:
+    """An fd of `path` holding flock `how`, or None when another process holds it. Retries when the
+    file it locked was removed meanwhile (a finishing run unlinks it), so the lock is always on the
+    file that is at `path`."""
+    for _ in range(10):
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, how | fcntl.LOCK_NB)
+        except OSError as error:
+            os.close(fd)
+            if error.errno in (errno.EWOULDBLOCK, errno.EAGAIN):
+                return None
+            raise
+        try:
+            same = os.stat(path).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            return fd
+        os.close(fd)
+    raise OSError(errno.EAGAIN, f"{path} kept being replaced")
+
+
+def share_with_child(workdir: Path) -> int | None:
+    """In a stage's child process: hold the run's lock too (shared), until this process ends.
+    None when the run no longer holds it (its parent died): the child should stop."""
+    try:
+        return _open_locked(workdir / LOCK_NAME, fcntl.LOCK_SH)
+    except OSError:
+        return None
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Ask the kernel to SIGKILL this process when its parent dies (Linux), and end it now if the
+    parent is already gone: no stage process outlives the run that started it."""
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    if os.getppid() != parent_pid:
+        os._exit(1)
+
+
+def _owner(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _busy(path: Path) -> WorkdirLocked:
+    owner = _owner(path)
+    who = f"pid {owner['pid']}, since {owner.get('since')}" if owner.get("pid") else "a stage process"
+    if owner.get("host") and owner["host"] != socket.gethostname():
+        who += f", on host '{owner['host']}'"
+    return WorkdirLocked(f"Another capture2mesh run ({who}) is using the work directory {path.parent}.",
+                         "Wait for it to finish, or use another --work directory.")
+
+
+def _unwritable(workdir: Path, error: OSError) -> InputError:
+    reason = "the disk is full" if error.errno == errno.ENOSPC else (error.strerror or str(error)).lower()
+    return InputError(f"Cannot use {workdir} as the work directory: {reason}.",
+                      "Pass a --work folder you can write to (and that has free space).")

@@ -96,6 +96,9 @@ def write_report(workdir: Path, configured: list[Configured], stages: list[dict[
     page.append("</body></html>")
     path = workdir / REPORT
     temporary = path.with_name(f".{REPORT}.partial")
-    temporary.write_text("\n".join(page))
-    temporary.replace(path)
+    try:
+        temporary.write_text("\n".join(page))
+        temporary.replace(path)
+    finally:
+        temporary.unlink(missing_ok=True)  # a full disk leaves no half-written page behind
     return path

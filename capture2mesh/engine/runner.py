@@ -111,8 +111,11 @@ def run_pipeline(
     console: Console,
     on_stage: Callable[[StageOutcome], None] | None = None,
     only: str | None = None,
+    on_finish: Callable[[], None] | None = None,
 ) -> list[StageOutcome]:
-    """Run the stages in order (or just `only`, which is then always recomputed)."""
+    """Run the stages in order (or just `only`, which is then always recomputed). `on_finish` is
+    called at the end, ended well or not, while the run still holds the work directory's lock (a
+    refused run never calls it)."""
     names = [item.name for item in configured]
     for flag, value in (("--until", options.until), ("--from", options.from_stage), ("stage", only)):
         if value is not None and value not in names:
@@ -122,49 +125,59 @@ def run_pipeline(
             raise InputError(f"Unknown stage '{value}' for --force.", f"Stages: {', '.join(names)}.")
     source = Path(record.source) if record.source else None
     outcomes: list[StageOutcome] = []
-    workdir.mkdir(parents=True, exist_ok=True)
     with WorkdirLock(workdir):
-        _clean_interrupted(workdir)
-        digest = source_digest_of(source) if any(SOURCE in c.stage.inputs for c in configured) else None
-        upstream: dict[str, dict] = {}
-        recompute_rest = False
-        for item in configured:
-            key, key_record = _stage_key(item, upstream, digest)
-            folder = stage_folder(workdir, item.name, key)
-            recompute_rest = recompute_rest or item.name == options.from_stage
-            forced = recompute_rest or item.name in options.force or item.name == only
-            manifest = None if forced else verified_manifest(folder, key, item.stage.outputs)
-            if manifest is None and only is not None and item.name != only:
-                raise InputError(
-                    f"Stage '{only}' needs the artifacts of '{item.name}', which are missing or "
-                    "out of date.",
-                    f"Run `capture2mesh run` (or `--until {only}`) on this work directory first.",
-                )
-            record.keys[item.name] = key
-            record.save(workdir)
-            if manifest is not None:
-                outcome = StageOutcome(item.name, "cached", key, folder, manifest, item.stage.key_figures)
-            else:
-                job = StageJob(
-                    stage=item.stage, params=item.params, key=key, final_dir=folder,
-                    source=source if SOURCE in item.stage.inputs else None,
-                    upstream={n: upstream[n]["folder"] for n in item.stage.inputs if n != SOURCE},
-                    record=key_record, threads=options.threads, show_progress=options.show_progress,
-                )
-                manifest = run_stage(job, console)
-                outcome = StageOutcome(item.name, "ran", key, folder, manifest, item.stage.key_figures)
-            upstream[item.name] = {"key": key, "outputs": manifest["outputs"], "folder": folder}
-            outcomes.append(outcome)
-            if on_stage:
-                on_stage(outcome)
-            if item.name in (options.until, only):
-                # Later stages were not checked against these upstream outputs: forget their keys
-                # so that status does not call an out-of-date result current.
-                for later in names[names.index(item.name) + 1:]:
-                    record.keys.pop(later, None)
-                record.save(workdir)
-                break
+        try:
+            _run_locked(configured, workdir, record, options, console, on_stage, only, source, outcomes)
+        finally:
+            if on_finish is not None:
+                on_finish()
     return outcomes
+
+
+def _run_locked(configured: list[Configured], workdir: Path, record: RunRecord, options: RunOptions,
+                console: Console, on_stage: Callable[[StageOutcome], None] | None, only: str | None,
+                source: Path | None, outcomes: list[StageOutcome]) -> None:
+    names = [item.name for item in configured]
+    _clean_interrupted(workdir)
+    digest = source_digest_of(source) if any(SOURCE in c.stage.inputs for c in configured) else None
+    upstream: dict[str, dict] = {}
+    recompute_rest = False
+    for item in configured:
+        key, key_record = _stage_key(item, upstream, digest)
+        folder = stage_folder(workdir, item.name, key)
+        recompute_rest = recompute_rest or item.name == options.from_stage
+        forced = recompute_rest or item.name in options.force or item.name == only
+        manifest = None if forced else verified_manifest(folder, key, item.stage.outputs)
+        if manifest is None and only is not None and item.name != only:
+            raise InputError(
+                f"Stage '{only}' needs the artifacts of '{item.name}', which are missing or "
+                "out of date.",
+                f"Run `capture2mesh run` (or `--until {only}`) on this work directory first.",
+            )
+        record.keys[item.name] = key
+        record.save(workdir)
+        if manifest is not None:
+            outcome = StageOutcome(item.name, "cached", key, folder, manifest, item.stage.key_figures)
+        else:
+            job = StageJob(
+                stage=item.stage, params=item.params, key=key, final_dir=folder,
+                source=source if SOURCE in item.stage.inputs else None,
+                upstream={n: upstream[n]["folder"] for n in item.stage.inputs if n != SOURCE},
+                record=key_record, threads=options.threads, show_progress=options.show_progress,
+            )
+            manifest = run_stage(job, console)
+            outcome = StageOutcome(item.name, "ran", key, folder, manifest, item.stage.key_figures)
+        upstream[item.name] = {"key": key, "outputs": manifest["outputs"], "folder": folder}
+        outcomes.append(outcome)
+        if on_stage:
+            on_stage(outcome)
+        if item.name in (options.until, only):
+            # Later stages were not checked against these upstream outputs: forget their keys
+            # so that status does not call an out-of-date result current.
+            for later in names[names.index(item.name) + 1:]:
+                record.keys.pop(later, None)
+            record.save(workdir)
+            break
 
 
 def stage_status(workdir: Path, configured: list[Configured], record: RunRecord) -> list[dict[str, Any]]:

@@ -7,6 +7,7 @@ UV convention: trimesh's and USD's (v = 0 at the image's bottom row); trimesh fl
 from __future__ import annotations
 
 import multiprocessing
+import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,6 +15,8 @@ from typing import Callable
 
 import cv2
 import numpy as np
+
+from capture2mesh.engine.lock import die_with_parent
 
 ColourFunction = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 """(surface points N×3, their atlas faces N, barycentric weights N×3) → sRGB uint8 N×3."""
@@ -41,6 +44,12 @@ def _atlas_worker(mesh_npz: str, atlas_npz: str) -> None:
     np.savez(atlas_npz, source_vertex=source_vertex, faces=faces, uvs=uvs)
 
 
+def _run_with_parent(worker: Callable[[str, str], None], parent_pid: int, *paths: str) -> None:
+    """The atlas child: killed by the kernel if the stage that started it dies."""
+    die_with_parent(parent_pid)
+    worker(*paths)
+
+
 def uv_atlas(vertices: np.ndarray, faces: np.ndarray, timeout_s: float = 300.0,
              worker: Callable[[str, str], None] = _atlas_worker) -> Atlas:
     """Charts and packs the mesh with xatlas in a child process; AtlasFailed if it crashes, is
@@ -48,7 +57,8 @@ def uv_atlas(vertices: np.ndarray, faces: np.ndarray, timeout_s: float = 300.0,
     with tempfile.TemporaryDirectory(prefix="c2m-atlas-") as scratch:
         mesh_npz, atlas_npz = Path(scratch) / "mesh.npz", Path(scratch) / "atlas.npz"
         np.savez(mesh_npz, vertices=np.asarray(vertices, np.float32), faces=np.asarray(faces, np.uint32))
-        child = multiprocessing.get_context("spawn").Process(target=worker, args=(str(mesh_npz), str(atlas_npz)))
+        child = multiprocessing.get_context("spawn").Process(
+            target=_run_with_parent, args=(worker, os.getpid(), str(mesh_npz), str(atlas_npz)))
         child.start()
         child.join(timeout_s)
         if child.is_alive():
