@@ -28,7 +28,7 @@ class BakeParams:
 
 class BakeStage(Stage):
     name = "bake"
-    version = "1"
+    version = "2"  # 2: bake.json holds no timings (they are in the manifest)
     summary = "UV atlas and albedo texture from the colour network (vertex colours if the atlas fails)."
     Params = BakeParams
     inputs = ("cleanup", "train")
@@ -69,10 +69,9 @@ class BakeStage(Stage):
                  colours=colours[atlas.source_vertex], uvs=atlas.uvs)
         result = dict(figures, textured=True, faces=int(len(atlas.faces)), texture_size=params.texture_size,
                       colour_source=params.colour_source, texel_coverage=round(coverage, 4),
-                      seam_vertices=int(len(atlas.vertices) - len(mesh.vertices)),
-                      atlas_s=round(atlas_s, 2), bake_s=round(time.perf_counter() - started - atlas_s, 2))
-        ctx.output("bake.json").write_text(json.dumps(result, indent=2))
-        return result
+                      seam_vertices=int(len(atlas.vertices) - len(mesh.vertices)))
+        ctx.output("bake.json").write_text(json.dumps(result, indent=2))  # no timings: equal work, equal bytes
+        return dict(result, atlas_s=round(atlas_s, 2), bake_s=round(time.perf_counter() - started - atlas_s, 2))
 
     @staticmethod
     def _network_colours(ctx: StageContext, params: BakeParams):

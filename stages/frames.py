@@ -48,7 +48,7 @@ class FramesParams:
 
 class FramesStage(Stage):
     name = "frames"
-    version = "2"
+    version = "3"  # 3: corrupt images are rejected, and listed in frames.json
     summary = "Sample sharp, distinct frames from the video or image folder."
     Params = FramesParams
     inputs = (SOURCE,)
@@ -87,6 +87,9 @@ class FramesStage(Stage):
                 params.dark, params.bright, params.max_clipped, on_frame=bar.advance,
             )
         kept = selection.kept
+        if selection.corrupt_files:
+            ctx.warn(f"{len(selection.corrupt_files)} corrupt or truncated image(s) left out: "
+                     f"{', '.join(selection.corrupt_files[:10])}{' …' if len(selection.corrupt_files) > 10 else ''}")
         ctx.log.info("kept %d of %d frames; rejected %s", len(kept), selection.source_frames, selection.rejected)
         if len(kept) < params.min_frames:
             reasons = {capture.REASONS[k]: v for k, v in selection.rejected.items() if v and k != "not_chosen"}
@@ -108,6 +111,7 @@ class FramesStage(Stage):
                         "sharpness": round(c.sharpness, 2)} for c in kept],
             "width": width,
             "height": height,
+            "rejected": [{"file": name, "reason": "corrupt"} for name in selection.corrupt_files],
         }
         ctx.output("frames.json").write_text(json.dumps(record, indent=2))
         sharp = np.array(selection.sharpness)
@@ -116,6 +120,7 @@ class FramesStage(Stage):
             "source_frames": selection.source_frames,
             "kept": len(kept),
             "rejected": selection.rejected,
+            "corrupt": len(selection.corrupt_files),
             "size": [width, height],
             "sharpness": {"min": float(sharp.min()), "median": float(np.median(sharp)),
                           "max": float(sharp.max())},

@@ -194,6 +194,20 @@ def hi_neus_config(params: TrainParams) -> HiNeusConfig:
         reverse_weight=params.geo_reverse, project_targets=params.geo_project)
 
 
+def kernel_backend(device_type: str) -> tuple[str, str | None]:
+    """What runs the training's inner loops — 'cuda', 'compiled C kernels' or 'pytorch' (no C
+    compiler: the same steps on PyTorch's own ops, about 5× slower) — and the warning for the last."""
+    from capture2mesh.neural.native import library as native
+
+    if device_type != "cpu":
+        return device_type, None
+    if native.load() is not None:
+        return "compiled C kernels", None
+    return "pytorch", (f"the compiled kernels could not be built ({native.load_error()}), so training runs on "
+                       "PyTorch's own ops, about 5× slower. Install a C compiler (e.g. `apt-get install gcc`) "
+                       "and run again.")
+
+
 class TrainStage(Stage):
     name = "train"
     version = "10"  # 10: the same model on any thread count (rounding moved from 9)
@@ -213,6 +227,9 @@ class TrainStage(Stage):
         if params.threads:
             torch.set_num_threads(params.threads)
         device = resolve_device(params.device)
+        backend, slow = kernel_backend(device.type)
+        if slow:
+            ctx.warn(slow)
         config = train_config(params, native_bfloat16(device))
         assert ctx.resume_dir is not None
         ctx.resume_dir.mkdir(parents=True, exist_ok=True)  # checkpoints: a killed run resumes here
@@ -238,7 +255,7 @@ class TrainStage(Stage):
             shutil.copytree(previews, ctx.output("previews"))
         else:
             ctx.output("previews/x").parent.mkdir(exist_ok=True)
-        return {"device": device.type, "color_precision": config.model.color_precision, "steps": result.steps, "seconds": result.seconds,
+        return {"device": device.type, "backend": backend, "color_precision": config.model.color_precision, "steps": result.steps, "seconds": result.seconds,
                 "samples_per_second": result.samples_per_second, "psnr_holdout": result.psnr_holdout,
                 "holdout_views": result.holdout_views, "inv_s": round(result.inv_s, 2),
                 "color_fraction": result.color_fraction,

@@ -30,6 +30,12 @@ class Candidate:
     brightness: float
     clipped: float  # fraction of pixels at 0 or 255
     thumbnail: np.ndarray
+    corrupt: bool = False  # the file is truncated or cannot be decoded: never kept
+
+
+def _corrupt(index: int, stem: str) -> Candidate:
+    return Candidate(index, stem, np.zeros((1, 1, 3), np.uint8), 0.0, 0.0, 0.0,
+                     np.zeros((48, 64), np.float32), corrupt=True)
 
 
 def _score(stem: str, index: int, image: np.ndarray, max_side: int) -> Candidate:
@@ -44,6 +50,7 @@ def _score(stem: str, index: int, image: np.ndarray, max_side: int) -> Candidate
 
 
 REASONS = {
+    "corrupt": "corrupt or truncated file",
     "blurred": "blurred or featureless",
     "underexposed": "underexposed (too dark)",
     "overexposed": "overexposed (too bright)",
@@ -93,13 +100,29 @@ def list_images(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
 
 
+def decodes_whole(path: Path) -> bool:
+    """Whether the image file decodes to its last row: a truncated JPEG or PNG (a copy cut short)
+    decodes in OpenCV with its missing part grey, and only a library warning on stderr tells."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as image:
+            image.draft("RGB", (max(1, image.width // 8), max(1, image.height // 8)))  # JPEG: decode at 1/8, fast
+            image.load()
+        return True
+    except (OSError, ValueError, SyntaxError):  # PIL's errors for truncated, corrupt or unknown data
+        return False
+
+
 def iter_images(folder: Path, max_side: int) -> Iterator[Candidate]:
-    """Images of a folder in name order, EXIF orientation applied, original stems kept."""
+    """Images of a folder in name order, EXIF orientation applied, original stems kept; a corrupt
+    or truncated file comes as a candidate marked `corrupt`."""
     first_shape = None
     for index, path in enumerate(list_images(folder)):
-        image = cv2.imread(str(path), cv2.IMREAD_COLOR)  # applies EXIF orientation
+        image = cv2.imread(str(path), cv2.IMREAD_COLOR) if decodes_whole(path) else None  # applies EXIF orientation
         if image is None:
-            raise InputError(f"Cannot read the image {path.name}.", "Remove or replace the file.")
+            yield _corrupt(index, path.name)
+            continue
         if first_shape is not None and image.shape[:2] != first_shape:
             raise InputError(
                 f"Images of mixed sizes: {path.name} is {image.shape[1]}×{image.shape[0]}, "
@@ -116,6 +139,7 @@ class Selection:
     rejected: dict[str, int]
     source_frames: int
     sharpness: list[float]
+    corrupt_files: list[str]
 
 
 def select_frames(candidates: Iterable[Candidate], total: int, target: int, blur_ratio: float,
@@ -126,16 +150,21 @@ def select_frames(candidates: Iterable[Candidate], total: int, target: int, blur
     Streams: only the best frame of each window is held in memory. A window's best frame that is
     blurred relative to the whole capture's median sharpness means the whole window is blurred.
     """
-    rejected = {"blurred": 0, "underexposed": 0, "overexposed": 0, "duplicate": 0, "not_chosen": 0}
+    rejected = dict.fromkeys(REASONS, 0)
     windows = max(1, min(target, total))
     best: dict[int, Candidate] = {}
     sharpness: list[float] = []
+    corrupt_files: list[str] = []
     count = 0
     for c in candidates:
         count += 1
-        sharpness.append(c.sharpness)
         if on_frame:
             on_frame()
+        if c.corrupt:
+            rejected["corrupt"] += 1
+            corrupt_files.append(c.stem)
+            continue
+        sharpness.append(c.sharpness)
         if c.brightness < dark:
             rejected["underexposed"] += 1
             continue
@@ -158,7 +187,7 @@ def select_frames(candidates: Iterable[Candidate], total: int, target: int, blur
             rejected["duplicate"] += 1
         else:
             kept.append(c)
-    return Selection(kept, rejected, count, sharpness)
+    return Selection(kept, rejected, count, sharpness, corrupt_files)
 
 
 def contact_sheet(images: list[np.ndarray], columns: int = 10, cell_width: int = 160) -> np.ndarray:

@@ -62,12 +62,17 @@ def read_transforms(folder: Path) -> PosedCapture:
         raise InputError(f"Cannot read {folder / 'transforms.json'}: {error}.",
                          "It must hold a 'frames' list with file_path and transform_matrix.")
     images, skipped = [], []
-    for frame in frames:
+    for number, frame in enumerate(frames):
+        camera_to_world = _frame_matrix(frame, number, folder)
         path = _find_image(folder, frame["file_path"])
         if path is None:
             skipped.append(frame["file_path"])
             continue
-        height, width = cv2.imread(str(path), cv2.IMREAD_UNCHANGED).shape[:2]
+        pixels = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if pixels is None:
+            raise InputError(f"Cannot read the image {path} (frame {number} of transforms.json).",
+                             "Replace the file, or remove its frame from transforms.json.")
+        height, width = pixels.shape[:2]
         intr = {**data, **frame}
         w, h = float(intr.get("w", width)), float(intr.get("h", height))
         if "fl_x" in intr:
@@ -80,12 +85,27 @@ def read_transforms(folder: Path) -> PosedCapture:
         sx, sy = width / w, height / h  # the JSON may describe another resolution
         K = np.array([[fx * sx, 0, float(intr.get("cx", w / 2)) * sx],
                       [0, fy * sy, float(intr.get("cy", h / 2)) * sy], [0, 0, 1]])
-        camera_to_world = np.asarray(frame["transform_matrix"], dtype=np.float64) @ OPENGL_TO_OPENCV
-        world_to_camera = np.linalg.inv(camera_to_world)
+        world_to_camera = np.linalg.inv(camera_to_world @ OPENGL_TO_OPENCV)
         mask = _find_image(folder, frame["mask_path"]) if "mask_path" in frame else None
         images.append(PosedImage(path, K, world_to_camera[:3, :4], mask))
     distortion = np.array([float(data.get(k, 0.0)) for k in ("k1", "k2", "p1", "p2", "k3")])
     return PosedCapture("transforms", images, distortion if np.any(distortion) else None, None, skipped)
+
+
+def _frame_matrix(frame: object, number: int, folder: Path) -> np.ndarray:
+    """A frame's camera-to-world matrix (OpenGL axes), or an InputError naming the frame."""
+    where = f"Frame {number} of {folder / 'transforms.json'}"
+    if not isinstance(frame, dict) or "file_path" not in frame or "transform_matrix" not in frame:
+        raise InputError(f"{where} has no file_path or no transform_matrix.",
+                         "Give every frame both, as nerfstudio and instant-ngp write them.")
+    try:
+        matrix = np.asarray(frame["transform_matrix"], dtype=np.float64)
+    except (TypeError, ValueError):
+        matrix = np.zeros(0)
+    if matrix.shape != (4, 4) or not np.isfinite(matrix).all() or abs(np.linalg.det(matrix[:3, :3])) < 1e-12:
+        raise InputError(f"{where}: transform_matrix is not an invertible 4×4 camera-to-world matrix.",
+                         "Fix or remove that frame.")
+    return matrix
 
 
 def decompose_projection(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

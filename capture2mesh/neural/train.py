@@ -107,6 +107,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
             sampler = hi_neus.TargetSampler(previous, config.hi_neus.resolution, config.hi_neus.contrast)
     history: list[dict] = []
     log_path = resume_dir / "train_log.jsonl"
+    _keep_log_until(log_path, start)  # the steps after the checkpoint log their lines again
     samples_per_ray = config.render.coarse_samples + config.render.fine_samples
     preview = load_held_out(capture, held_out[:1], config.preview_max_side, device) if config.preview_every else []
     began, last = time.perf_counter(), {}
@@ -155,7 +156,8 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         if not torch.isfinite(loss) or not math.isfinite(inv_s) or inv_s > 1e5:
             raise StageFailed(
                 f"Training diverged at step {step} (loss {float(loss):.4g}, inv_s {inv_s:.4g}).",
-                "Lower train.learning_rate, or resume from the last checkpoint with --set train.steps=…")
+                "Run again with a lower learning rate (--set train.learning_rate=0.005) or another seed "
+                "(--set train.seed=1).")
         optimizer.step()
         if config.inv_s_floor_end > 0:  # projected step: v ≥ log(floor) / 10, as inv_s = exp(10 v)
             floor = inv_s_floor(step + 1, config, fields.variance.initial_inv_s)
@@ -184,6 +186,13 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         {k: round(v, 6) for k, v in last.items() if isinstance(v, float) and k != "color_fraction"},
         fields.variance.inv_s().detach().item(), round(last.get("color_fraction", 1.0), 3), psnr, len(held_out),
         start, history, round(100 * len(bank.missing) / len(bank.rgb), 1))
+
+
+def _keep_log_until(log_path: Path, step: int) -> None:
+    """Drop the log's lines past `step`: a resumed run then writes the log an uninterrupted one does."""
+    if log_path.exists():
+        lines = log_path.read_text().splitlines(keepends=True)
+        log_path.write_text("".join(line for line in lines if line.strip() and json.loads(line)["step"] <= step))
 
 
 def inv_s_floor(step: int, config: TrainConfig, initial: float) -> float:

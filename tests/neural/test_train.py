@@ -128,6 +128,8 @@ def test_a_killed_run_resumes_from_its_last_checkpoint_as_if_never_stopped(unit_
     whole_fields = train(unit_capture, whole, TINY, torch.device("cpu"))[0]
     for (name, mine), theirs in zip(resumed_fields.state_dict().items(), whole_fields.state_dict().values()):
         assert torch.equal(mine, theirs), name  # the same steps: the same model, to the bit
+    # The log too: the line of step 4, written before the kill, is not written twice.
+    assert (resume / "train_log.jsonl").read_bytes() == (whole / "train_log.jsonl").read_bytes()
 
 
 @pytest.mark.parametrize("model", [

@@ -115,3 +115,20 @@ def test_portrait_hevc_with_rotation_flag_comes_out_upright(tiny_example, tmp_pa
     first = cv2.imread(str(folder / "images" / "frame_00000.png"))
     turned = cv2.rotate(source, cv2.ROTATE_90_COUNTERCLOCKWISE)
     assert np.abs(first.astype(float) - turned).mean() < 12  # turned the way the flag says
+
+
+def test_a_truncated_or_unreadable_image_is_rejected_as_corrupt_and_named(tiny_example, tmp_path):
+    source = folder_from(tmp_path / "imgs", example_images(tiny_example)[:12], suffix=".jpg")
+    whole = (source / "img_004.jpg").read_bytes()
+    (source / "img_004.jpg").write_bytes(whole[: len(whole) * 2 // 5])  # a copy cut short: bottom 60 % lost
+    (source / "img_007.jpg").write_bytes(b"\xff\xd8 not really a jpeg")
+    result = run_frames(source, tmp_path / "w", "frames.target_frames=100", "frames.min_frames=4")
+    assert result.exit_code == 0, result.output
+    folder = frames_folder(tmp_path / "w")
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["figures"]["corrupt"] == 2 and manifest["figures"]["rejected"]["corrupt"] == 2
+    assert manifest["figures"]["kept"] == 10
+    assert any("corrupt" in w and "img_004.jpg" in w for w in manifest["warnings"])
+    record = json.loads((folder / "frames.json").read_text())
+    assert {"file": "img_004.jpg", "reason": "corrupt"} in record["rejected"]
+    assert not (folder / "images" / "img_004.png").exists()

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from capture2mesh.cli import app
@@ -87,3 +88,20 @@ def test_dtu_folder_cameras_agree_with_its_masks(tmp_path):
     for i in range(len(masks)):
         wrong[f"world_mat_{i}"][:3, :3] = wrong[f"world_mat_{i}"][:3, :3].T
     assert min(_hull_coverage(wrong, masks)) < 0.5
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda frame: frame.pop("transform_matrix"), "has no file_path or no transform_matrix"),
+    (lambda frame: frame.update(transform_matrix=[[1, 0], [0, 1]]), "not an invertible 4×4"),
+    (lambda frame: frame.update(transform_matrix="identity"), "not an invertible 4×4"),
+])
+def test_a_bad_frame_in_transforms_json_is_named_with_exit_2(tiny_example, tmp_path, damage, message):
+    capture = tmp_path / "capture"
+    shutil.copytree(tiny_example, capture, ignore=shutil.ignore_patterns("video.mp4"))
+    data = json.loads((capture / "transforms.json").read_text())
+    damage(data["frames"][3])
+    (capture / "transforms.json").write_text(json.dumps(data))
+    result, _ = run(capture, tmp_path / "work")
+    assert result.exit_code == 2, result.output
+    text = " ".join(result.output.split())
+    assert "Frame 3 of" in text and message in text and "Traceback" not in text

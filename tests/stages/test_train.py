@@ -34,3 +34,16 @@ def test_the_plain_backbone_reads_no_hi_neus_setting_and_keys_none():
     assert train_config(plain) == train_config(other) and not train_config(plain).hi_neus.enabled
     assert "buffer_resolution" not in cache_relevant(plain) and "seed" in cache_relevant(plain)
     assert cache_relevant(TrainParams(buffer_resolution=64)) != cache_relevant(TrainParams())  # Hi-NeuS on: they count
+
+
+def test_without_a_compiler_training_says_so_with_the_fix(monkeypatch, tmp_path):
+    from capture2mesh.neural.native import library as native
+    from stages.train import kernel_backend
+
+    assert kernel_backend("cpu") == ("compiled C kernels", None)  # this machine has cc
+    monkeypatch.setattr(native, "_loaded", {})
+    monkeypatch.setenv("CAPTURE2MESH_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", "/nonexistent/cc")
+    backend, warning = kernel_backend("cpu")
+    assert backend == "pytorch" and "5× slower" in warning and "Install a C compiler" in warning
+    assert kernel_backend("cuda") == ("cuda", None)
