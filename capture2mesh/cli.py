@@ -20,6 +20,7 @@ from rich.table import Table
 
 from capture2mesh import __version__, writable
 from capture2mesh.engine import params as params_mod
+from capture2mesh.engine.context import progress_text
 from capture2mesh.engine.manifest import write_json_atomic
 from capture2mesh.engine.report import REPORT, brief_figures, write_report
 from capture2mesh.engine.pipeline import load_preset, parse_overrides, presets
@@ -254,13 +255,20 @@ def status(
     for column in ("stage", "state", "key", "duration", "peak MB", "figures"):
         table.add_column(column)
     for row in rows:
-        figures = brief_figures(row["figures"], stage_types[row["stage"]].key_figures)
+        figures = (_running_text(row) if row["state"] == "RUNNING"
+                   else brief_figures(row["figures"], stage_types[row["stage"]].key_figures))
         duration = f"{row['duration_s']:.1f} s" if row["duration_s"] is not None else ""
         table.add_row(row["stage"], row["state"], (row["key"] or "")[:12], duration,
                       str(row.get("peak_rss_mb") or ""), figures)
     session.console.print(table)
     if (work / REPORT).exists():
         session.console.print(f"report: {work / REPORT}")
+
+
+def _running_text(row: dict) -> str:
+    """`pid 123: training 400/1600, 1m20s elapsed, about 4m00s left` for a running stage."""
+    progress = row.get("progress")
+    return f"pid {row['pid']}: {progress_text(progress)}" if progress else f"pid {row['pid']}"
 
 
 def _write_report(session: Session, workdir: Path, configured: list, record: RunRecord) -> Optional[Path]:

@@ -24,6 +24,8 @@ from pathlib import Path
 from capture2mesh.errors import InputError, WorkdirLocked
 
 LOCK_NAME = ".lock"
+DYING_WAIT_S = 5.0
+"""How long a new run waits for the stage processes of a dead run to be gone before refusing."""
 _PR_SET_PDEATHSIG = 1
 
 
@@ -39,6 +41,10 @@ class WorkdirLock:
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             fd = _open_locked(self.path, fcntl.LOCK_EX)
+            deadline = time.monotonic() + DYING_WAIT_S
+            while fd is None and not _owner_alive(self.path) and time.monotonic() < deadline:
+                time.sleep(0.05)  # the run died: its stage processes are being killed with it
+                fd = _open_locked(self.path, fcntl.LOCK_EX)
         except OSError as error:
             raise _unwritable(self.path.parent, error) from None
         if fd is None:
@@ -113,8 +119,26 @@ def _owner(path: Path) -> dict:
         return {}
 
 
+def _owner_alive(path: Path) -> bool:
+    """Whether the run named in the lock file lives (true when it is on another host or unknown)."""
+    owner = _owner(path)
+    if owner.get("host") != socket.gethostname() or not str(owner.get("pid", "")).isdigit():
+        return True
+    try:
+        os.kill(int(owner["pid"]), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass
+    return True
+
+
 def _busy(path: Path) -> WorkdirLocked:
     owner = _owner(path)
+    if not _owner_alive(path):
+        return WorkdirLocked(f"A stage process of an earlier run (pid {owner['pid']}, which is gone) still "
+                             f"holds the work directory {path.parent}.",
+                             f"Wait for it to end, or end it (`fuser -k {path}`), then run again.")
     who = f"pid {owner['pid']}, since {owner.get('since')}" if owner.get("pid") else "a stage process"
     if owner.get("host") and owner["host"] != socket.gethostname():
         who += f", on host '{owner['host']}'"

@@ -7,6 +7,7 @@ is reused when `<work>/<stage>/<key[:12]>/` holds a SUCCESS manifest whose outpu
 
 from __future__ import annotations
 
+import os
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,6 +16,7 @@ from typing import Any, Callable
 from rich.console import Console
 
 from capture2mesh.engine import params as params_mod
+from capture2mesh.engine.context import PROGRESS
 from capture2mesh.engine.digest import json_digest, tree_digest
 from capture2mesh.engine.execute import KEY_CHARS, TMP_PREFIX, StageJob, run_stage
 from capture2mesh.engine.lock import WorkdirLock
@@ -199,5 +201,29 @@ def stage_status(workdir: Path, configured: list[Configured], record: RunRecord)
                 if manifest.get("state") == "SUCCESS" and not verified_manifest(
                         folder, key, item.stage.outputs):
                     row["state"] = "INVALID"
+            else:
+                row.update(_running(folder.parent, key))
         rows.append(row)
     return rows
+
+
+def _running(stage_dir: Path, key: str) -> dict[str, Any]:
+    """RUNNING, the run's pid and the step's progress, for a stage a live run is computing now."""
+    for folder in stage_dir.glob(f"{TMP_PREFIX}{key[:KEY_CHARS]}-*"):
+        pid = folder.name.rsplit("-", 1)[1]
+        manifest = read_json(folder / "manifest.json")
+        if manifest is None or not pid.isdigit() or not _alive(int(pid)):
+            continue
+        return {"state": "RUNNING", "pid": int(pid), "started": manifest.get("started"),
+                "progress": read_json(folder / PROGRESS), "folder": str(folder)}
+    return {}
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True

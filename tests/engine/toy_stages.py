@@ -101,6 +101,9 @@ class Slow(Stage):
             Path(params.marker).write_text(str(os.getpid()))
         if params.crash:
             os.kill(os.getpid(), signal.SIGKILL)
-        time.sleep(params.seconds)
+        with ctx.progress("waiting", round(params.seconds * 10)) as bar:  # what status shows meanwhile
+            for _ in range(round(params.seconds * 10)):
+                time.sleep(0.1)
+                bar.advance()
         ctx.output("done.txt").write_text(ctx.input("count", "count.json").read_text())
         return {"pid": os.getpid(), "attempt": attempt}
