@@ -94,7 +94,8 @@ class FramesStage(Stage):
         if len(kept) < params.min_frames:
             reasons = {capture.REASONS[k]: v for k, v in selection.rejected.items() if v and k != "not_chosen"}
             raise InputError(
-                f"Only {len(kept)} usable frame{'' if len(kept) == 1 else 's'} in {source.name} ({selection.source_frames} in the "
+                f"Only {len(kept)} usable frame{'' if len(kept) == 1 else 's'} in {source.name} "
+                f"({selection.source_frames} in the "
                 f"source; rejected: {reasons or 'none'}); at least {params.min_frames} are needed.",
                 "Record a longer, slower orbit around the object in good light (10–30 s), "
                 "or add more images.",

@@ -10,11 +10,12 @@ from typing import Any
 
 import numpy as np
 
-from capture2mesh.capture.normalize import given_normalization, normalize_scene
 from capture2mesh.cameras import OPENCV_TO_OPENGL
+from capture2mesh.capture.normalize import given_normalization, normalize_scene
 from capture2mesh.capture.plots import plot_cameras
 from capture2mesh.engine import Stage, StageContext, setting
 from capture2mesh.engine.report import Section, image_file
+
 
 @dataclass(frozen=True)
 class NormalizeParams:

@@ -124,8 +124,13 @@ def _owner_alive(path: Path) -> bool:
     owner = _owner(path)
     if owner.get("host") != socket.gethostname() or not str(owner.get("pid", "")).isdigit():
         return True
+    return pid_alive(int(owner["pid"]))
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether a process `pid` exists on this host (one of another user counts)."""
     try:
-        os.kill(int(owner["pid"]), 0)
+        os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:

@@ -7,7 +7,6 @@ is reused when `<work>/<stage>/<key[:12]>/` holds a SUCCESS manifest whose outpu
 
 from __future__ import annotations
 
-import os
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +18,7 @@ from capture2mesh.engine import params as params_mod
 from capture2mesh.engine.context import PROGRESS
 from capture2mesh.engine.digest import json_digest, tree_digest
 from capture2mesh.engine.execute import KEY_CHARS, TMP_PREFIX, StageJob, run_stage
-from capture2mesh.engine.lock import WorkdirLock
+from capture2mesh.engine.lock import WorkdirLock, pid_alive
 from capture2mesh.engine.manifest import read_json, verified_manifest, write_json_atomic
 from capture2mesh.engine.pipeline import Configured
 from capture2mesh.engine.stage import SOURCE
@@ -212,18 +211,8 @@ def _running(stage_dir: Path, key: str) -> dict[str, Any]:
     for folder in stage_dir.glob(f"{TMP_PREFIX}{key[:KEY_CHARS]}-*"):
         pid = folder.name.rsplit("-", 1)[1]
         manifest = read_json(folder / "manifest.json")
-        if manifest is None or not pid.isdigit() or not _alive(int(pid)):
+        if manifest is None or not pid.isdigit() or not pid_alive(int(pid)):
             continue
         return {"state": "RUNNING", "pid": int(pid), "started": manifest.get("started"),
                 "progress": read_json(folder / PROGRESS), "folder": str(folder)}
     return {}
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
