@@ -47,3 +47,45 @@ def test_a_refused_second_run_leaves_the_running_runs_report_alone(tiny_example,
     assert again.exit_code == 2
     assert report.read_bytes() == before
     assert json.loads((work / "run.json").read_text())["overrides"]["frames"]["target_frames"] == "6"
+
+
+def test_a_broken_video_gets_our_message_without_ffmpeg_noise(tmp_path):
+    import subprocess
+    import sys
+
+    video = tmp_path / "cut.mp4"
+    video.write_bytes(b"\x00\x00\x00\x18ftypmp42" + bytes(4000))  # a header and no moov atom
+    done = subprocess.run([sys.executable, "-m", "capture2mesh.cli", "run", str(video), "--work", str(tmp_path / "w")],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    assert "Cannot read cut.mp4 as a video" in " ".join(done.stderr.split())
+    assert "moov atom" not in done.stdout + done.stderr
+
+
+def test_a_full_disk_is_named_and_leaves_no_partial_files(tmp_path, monkeypatch):
+    import errno
+    import os
+
+    from capture2mesh.engine import lock, report
+    from capture2mesh.errors import InputError
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(lock.os, "ftruncate", full)
+    with pytest.raises(InputError, match="the disk is full"):
+        WorkdirLock(tmp_path).__enter__()
+    monkeypatch.undo()
+    with WorkdirLock(tmp_path):  # nothing was left holding it
+        pass
+
+    def full_after_a_part(self, text, *args, **kwargs):
+        with open(self, "w") as handle:
+            handle.write(text[:10])
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(report.Path, "write_text", full_after_a_part)
+    with pytest.raises(OSError):
+        report.write_report(tmp_path, [], [], None, "preview")
+    monkeypatch.undo()
+    assert sorted(os.listdir(tmp_path)) == []
