@@ -195,3 +195,13 @@ def test_the_inv_s_floor_holds_the_variance_to_its_rising_schedule(unit_capture,
         assert row["inv_s"] >= 0.999 * inv_s_floor(row["step"] - 1, config, 20.0)  # read before its own step
     assert result.inv_s == pytest.approx(400.0, rel=1e-3)  # free, a few steps leave it near its initial 20
     assert inv_s_floor(0, config, 20.0) == pytest.approx(20.0) and inv_s_floor(3, config, 20.0) == pytest.approx(89.44, rel=1e-3)
+
+
+def test_a_diverged_training_says_which_rerun_helps(unit_capture, tmp_path, monkeypatch):
+    from capture2mesh.errors import StageFailed
+    from capture2mesh.neural import train as train_module
+
+    monkeypatch.setattr(train_module, "eikonal_loss", lambda *args: torch.tensor(float("nan")))
+    with pytest.raises(StageFailed, match="diverged at step 0") as failure:
+        train(unit_capture, tmp_path, TINY, torch.device("cpu"))
+    assert "--set train.learning_rate=" in failure.value.fix and "train.steps" not in failure.value.fix
