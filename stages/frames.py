@@ -19,7 +19,8 @@ from capture2mesh.errors import InputError
 
 @dataclass(frozen=True)
 class FramesParams:
-    target_frames: int = setting(60, "How many frames to keep, spread over the whole capture.",
+    target_frames: int = setting(60, "How many frames of a video to keep, spread over the whole capture (an image "
+                                     "folder keeps every usable photo).",
                                  minimum=2, maximum=10000)
     max_side: int = setting(640, "Longest image side after resizing, in pixels.", minimum=64, maximum=8192)
     min_frames: int = setting(20, "Fewer usable frames than this is an error (too few views to reconstruct).",
@@ -30,9 +31,11 @@ class FramesParams:
                                 minimum=0, maximum=1)
     duplicate_threshold: float = setting(1.0, "Mean grey-level difference (0–255) below which a frame repeats the previous one.",
                                          minimum=0, maximum=255)
-    dark: float = setting(20.0, "Mean grey level below which a frame is underexposed.", minimum=0, maximum=254)
-    bright: float = setting(235.0, "Mean grey level above which a frame is overexposed.", minimum=1, maximum=255)
-    max_clipped: float = setting(0.5, "Largest fraction of pure black/white pixels in a usable frame.",
+    dark: float = setting(20.0, "Mean grey level (0–255, of the pixels neither pure black nor white) below which a "
+                                "frame is underexposed.", minimum=0, maximum=254)
+    bright: float = setting(235.0, "Mean grey level (0–255, of the pixels neither pure black nor white) above which "
+                                   "a frame is overexposed.", minimum=1, maximum=255)
+    max_clipped: float = setting(0.5, "Largest fraction of blown-out (white) pixels in a usable frame.",
                                  minimum=0, maximum=1)
     threads: int = runtime(0, "OpenCV threads (0: the run's --threads, else all cores).", minimum=0, maximum=1024)
 
@@ -48,7 +51,7 @@ class FramesParams:
 
 class FramesStage(Stage):
     name = "frames"
-    version = "3"  # 3: corrupt images are rejected, and listed in frames.json
+    version = "3"  # 3: corrupt images rejected; exposure of the informative pixels; a folder keeps every photo
     summary = "Sample sharp, distinct frames from the video or image folder."
     Params = FramesParams
     inputs = (SOURCE,)
@@ -69,7 +72,11 @@ class FramesStage(Stage):
             if not paths:
                 raise InputError(f"The folder {source} holds no images.",
                                  f"Put JPEG/PNG images in it ({', '.join(sorted(capture.IMAGE_SUFFIXES))}).")
-            total, stream = len(paths), capture.iter_images(source, params.max_side)
+            crop_to = capture.common_size(source)
+            if crop_to is not None:
+                ctx.warn(f"the images differ slightly in size: all are centre-cropped to {crop_to[0]}×{crop_to[1]}")
+            total, stream = len(paths), capture.iter_images(source, params.max_side, crop_to)
+            target = total  # an image folder: every usable photo is kept
         else:
             if source.stat().st_size == 0:
                 raise InputError(f"{source.name} is empty (0 bytes).", "Copy the video again.")
@@ -80,10 +87,10 @@ class FramesStage(Stage):
                     "Film a slow, full orbit around the object (10–30 s).")
             if total <= 0:
                 total = sum(1 for _ in capture.iter_video(source, 64))
-            stream = capture.iter_video(source, params.max_side)
+            stream, target, crop_to = capture.iter_video(source, params.max_side), params.target_frames, None
         with ctx.progress("scoring frames", total) as bar:
             selection = capture.select_frames(
-                stream, total, params.target_frames, params.blur_ratio, params.duplicate_threshold,
+                stream, total, target, params.blur_ratio, params.duplicate_threshold,
                 params.dark, params.bright, params.max_clipped, on_frame=bar.advance,
             )
         kept = selection.kept
@@ -125,6 +132,7 @@ class FramesStage(Stage):
             "size": [width, height],
             "sharpness": {"min": float(sharp.min()), "median": float(np.median(sharp)),
                           "max": float(sharp.max())},
+            "cropped_to": list(crop_to) if crop_to else None,
         }
 
     def _import_posed(self, ctx: StageContext, params: FramesParams,

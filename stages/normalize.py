@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from capture2mesh.cameras import OPENCV_TO_OPENGL
+from capture2mesh.capture.coverage import camera_coverage, plot_coverage
 from capture2mesh.capture.normalize import given_normalization, normalize_scene
 from capture2mesh.capture.plots import plot_cameras
 from capture2mesh.engine import Stage, StageContext, setting
@@ -30,12 +31,12 @@ class NormalizeParams:
 
 class NormalizeStage(Stage):
     name = "normalize"
-    version = "5"
+    version = "6"  # 6: camera coverage (coverage.png, figures, warnings)
     summary = "Centre, orient (z up) and scale the capture so the object fills the unit sphere."
     Params = NormalizeParams
     inputs = ("poses",)
     outputs = ("normalization.json", "cameras_sphere.npz", "transforms.json", "images/",
-               "points_unit.npz", "cameras.png")
+               "points_unit.npz", "cameras.png", "coverage.png")
     key_figures = ("cameras", "ground_found", "object_points")
 
     def run(self, ctx: StageContext, params: NormalizeParams) -> dict[str, Any]:
@@ -85,6 +86,10 @@ class NormalizeStage(Stage):
         unit_points = points @ world_to_unit[:3, :3].T + world_to_unit[:3, 3]
         np.savez(ctx.output("points_unit.npz"), xyz=unit_points, rgb=colours)
         plot_cameras(ctx.output("cameras.png"), unit_centres, unit_points, colours)
+        coverage = camera_coverage(unit_centres)
+        plot_coverage(ctx.output("coverage.png"), coverage)
+        for warning in coverage.warnings():  # said before training spends minutes on the capture
+            ctx.warn(warning)
         record = {
             "world_to_unit": world_to_unit.tolist(), "up_world": norm.up.tolist(), "up_unit": [0, 0, 1],
             "centre_world": norm.centre.tolist(), "radius_world": norm.radius, "up_from": norm.up_from,
@@ -102,9 +107,15 @@ class NormalizeStage(Stage):
             "ground_tilt_from_orbit_deg": None if norm.ground_tilt_deg is None else round(norm.ground_tilt_deg, 2),
             "object_points": norm.object_points,
             "sparse_points_inside_unit_sphere": int(inside.sum()),
+            "coverage": coverage.figures(),
         }
 
     def report(self, folder: Path, figures: dict[str, Any]) -> list[Section]:
         text = (f"<p>{figures.get('cameras')} cameras; sparse points inside the unit sphere: "
                 f"{figures.get('sparse_points_inside_unit_sphere')}; ground found: {figures.get('ground_found')}</p>")
-        return [Section("Cameras, sparse points and the unit sphere", text + image_file(folder / "cameras.png", "cameras"))]
+        seen = figures.get("coverage") or {}
+        coverage = (f"<p>Camera coverage: {seen.get('azimuth_seen_percent')} % of the sides, elevation "
+                    f"{seen.get('elevation_min_deg')}° to {seen.get('elevation_max_deg')}°</p>" if seen else "")
+        return [Section("Cameras, sparse points and the unit sphere",
+                        text + image_file(folder / "cameras.png", "cameras") + coverage
+                        + image_file(folder / "coverage.png", "camera coverage"))]

@@ -27,8 +27,8 @@ class Candidate:
     stem: str
     image: np.ndarray  # BGR, already resized
     sharpness: float
-    brightness: float
-    clipped: float  # fraction of pixels at 0 or 255
+    brightness: float  # mean grey of the pixels neither pure black nor blown out (`exposure`)
+    clipped: float  # fraction of blown-out pixels (grey ≥ 253)
     thumbnail: np.ndarray
     corrupt: bool = False  # the file is truncated or cannot be decoded: never kept
 
@@ -44,9 +44,17 @@ def _score(stem: str, index: int, image: np.ndarray, max_side: int) -> Candidate
         image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
     gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     sharpness = float(cv2.Laplacian(gray, cv2.CV_64F).var())
-    clipped = float(np.mean((gray <= 2) | (gray >= 253)))
+    clipped = float(np.mean(gray >= 253))
     thumbnail = cv2.resize(gray, (64, 48), interpolation=cv2.INTER_AREA).astype(np.float32)
-    return Candidate(index, stem, image, sharpness, float(gray.mean()), clipped, thumbnail)
+    return Candidate(index, stem, image, sharpness, exposure(gray), clipped, thumbnail)
+
+
+def exposure(gray: np.ndarray) -> float:
+    """Mean grey level of the pixels that are neither pure black nor blown out: an object lit well
+    on a black background is not underexposed. A frame with almost none of them (under 1 %) is
+    judged by its plain mean."""
+    informative = (gray > 2) & (gray < 253)
+    return float(gray[informative].mean()) if informative.mean() >= 0.01 else float(gray.mean())
 
 
 REASONS = {
@@ -114,22 +122,49 @@ def decodes_whole(path: Path) -> bool:
         return False
 
 
-def iter_images(folder: Path, max_side: int) -> Iterator[Candidate]:
-    """Images of a folder in name order, EXIF orientation applied, original stems kept; a corrupt
-    or truncated file comes as a candidate marked `corrupt`."""
-    first_shape = None
+SIZE_TOLERANCE = 0.02
+"""Images whose sides differ by at most this fraction (crops of one video) are centre-cropped to
+their common size; larger differences are refused (one shared camera is assumed)."""
+
+
+def common_size(folder: Path) -> tuple[int, int] | None:
+    """(width, height) every image of the folder is cropped to, None when all have one size; an
+    InputError when sizes differ by more than SIZE_TOLERANCE. Sizes are read from the headers,
+    upright (EXIF orientation applied, as OpenCV decodes them)."""
+    from PIL import Image
+
+    sizes = {}
+    for path in list_images(folder):
+        try:
+            with Image.open(path) as image:
+                turned = image.getexif().get(0x0112, 1) in (5, 6, 7, 8)  # EXIF orientation: a quarter turn
+                sizes[path.name] = (image.height, image.width) if turned else (image.width, image.height)
+        except (OSError, ValueError, SyntaxError):
+            continue  # corrupt: left out later, with its reason
+    if len(set(sizes.values())) <= 1:
+        return None
+    widths, heights = zip(*sizes.values())
+    if max(widths) > min(widths) * (1 + SIZE_TOLERANCE) or max(heights) > min(heights) * (1 + SIZE_TOLERANCE):
+        first, (name, size) = next(iter(sizes.items())), max(sizes.items(), key=lambda item: item[1][0] * item[1][1])
+        raise InputError(
+            f"Images of mixed sizes: {name} is {size[0]}×{size[1]}, {first[0]} is {first[1][0]}×{first[1][1]}.",
+            "Use images from one camera at one resolution (one shared camera is assumed).",
+        )
+    return min(widths), min(heights)
+
+
+def iter_images(folder: Path, max_side: int, crop_to: tuple[int, int] | None = None) -> Iterator[Candidate]:
+    """Images of a folder in name order, EXIF orientation applied, original stems kept, each
+    centre-cropped to `crop_to` (width, height) when given; a corrupt or truncated file comes as a
+    candidate marked `corrupt`."""
     for index, path in enumerate(list_images(folder)):
         image = cv2.imread(str(path), cv2.IMREAD_COLOR) if decodes_whole(path) else None  # applies EXIF orientation
         if image is None:
             yield _corrupt(index, path.name)
             continue
-        if first_shape is not None and image.shape[:2] != first_shape:
-            raise InputError(
-                f"Images of mixed sizes: {path.name} is {image.shape[1]}×{image.shape[0]}, "
-                f"the first image is {first_shape[1]}×{first_shape[0]}.",
-                "Use images from one camera at one resolution (one shared camera is assumed).",
-            )
-        first_shape = image.shape[:2]
+        if crop_to is not None:
+            top, left = (image.shape[0] - crop_to[1]) // 2, (image.shape[1] - crop_to[0]) // 2
+            image = image[top:top + crop_to[1], left:left + crop_to[0]]
         yield _score(path.stem, index, image, max_side)
 
 

@@ -132,3 +132,29 @@ def test_a_truncated_or_unreadable_image_is_rejected_as_corrupt_and_named(tiny_e
     record = json.loads((folder / "frames.json").read_text())
     assert {"file": "img_004.jpg", "reason": "corrupt"} in record["rejected"]
     assert not (folder / "images" / "img_004.png").exists()
+
+
+def test_an_image_folder_keeps_every_usable_photo_and_crops_slightly_different_sizes(tiny_example, tmp_path):
+    images = example_images(tiny_example)[:14]
+    images = [image[: 120 - (i % 3), : 160 - (i % 2)] for i, image in enumerate(images)]  # crops of one video
+    source = folder_from(tmp_path / "imgs", images)
+    result = run_frames(source, tmp_path / "w", "frames.target_frames=6", "frames.min_frames=4")
+    assert result.exit_code == 0, result.output
+    folder = frames_folder(tmp_path / "w")
+    figures = json.loads((folder / "manifest.json").read_text())["figures"]
+    assert figures["kept"] == 14 and figures["rejected"]["not_chosen"] == 0  # target_frames is for videos
+    assert figures["cropped_to"] == [159, 118] and figures["size"] == [159, 118]
+    assert "centre-cropped to 159×118" in " ".join(result.output.split())
+
+
+def test_a_bright_object_on_black_is_not_taken_for_a_badly_exposed_frame(tiny_example, tmp_path):
+    images = []
+    for image in example_images(tiny_example)[:8]:
+        dark = np.zeros_like(image)
+        dark[30:90, 50:110] = image[30:90, 50:110]  # the object lit, the rest of the frame black
+        images.append(dark)
+    source = folder_from(tmp_path / "imgs", images)
+    result = run_frames(source, tmp_path / "w", "frames.min_frames=4")
+    assert result.exit_code == 0, result.output
+    figures = json.loads((frames_folder(tmp_path / "w") / "manifest.json").read_text())["figures"]
+    assert figures["rejected"]["underexposed"] == figures["rejected"]["overexposed"] == 0
