@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 EXAMPLE := out/example-capture
 WORK := out/work
 
-.PHONY: setup system-deps run test test-fast bench bench-quick clean
+.PHONY: setup system-deps run test test-fast bench bench-quick bench-real clean
 
 setup: $(STAMP)
 
@@ -55,6 +55,10 @@ bench: setup
 
 bench-quick: setup
 	$(BIN)/python benchmarks/run.py --quick
+
+# The real captures of ../shared/data/real and the watch photos, no flags, plain and Hi-NeuS (about an hour on 2 cores).
+bench-real: setup
+	$(BIN)/python benchmarks/run.py --real
 
 clean:
 	rm -rf out capture2mesh-work .pytest_cache

@@ -62,7 +62,7 @@ def capture_row(name: str, method: str, seconds: float, stages: dict, refused: s
     figures = {stage: manifest.get("figures", {}) for stage, manifest in stages.items()}
     frames, poses, normalize = figures.get("frames", {}), figures.get("poses", {}), figures.get("normalize", {})
     train, cleanup = figures.get("train", {}), figures.get("cleanup", {})
-    row = {"capture": name, "method": method, "seconds": round(seconds, 1),
+    row = {"benchmark": f"{name} ({method}, no flags)", "seconds": round(seconds, 1),
            "frames_kept": f"{frames.get('kept')}/{frames.get('source_frames')}" if frames else None,
            "registered": f"{poses.get('registered')}/{poses.get('total')}" if poses else None,
            "coverage": normalize.get("coverage"), "up_from": normalize.get("up_from"),

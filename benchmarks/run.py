@@ -12,6 +12,7 @@ the date. Measures what exists today:
   Table 1 columns), with training speed, held-out PSNR, peak memory, exported-mesh Noise%;
 - throughput.py: training samples/s of both methods from short runs in lockstep (medians).
 
+`--real` runs only the real captures (real.py: no flags, plain and Hi-NeuS, a picture of each export).
 `--scene bunny [--scene duck] [--seed 1]` runs only those scenes' plain-vs-Hi-NeuS rows (about
 5 min per synthetic scene on an Intel AMX machine, 8–12 on an AMD EPYC one) and writes
 <date>-<host>-bunny[-seed1].{json,md}. `--scene bunny-side` (the bunny lying on its flank) is run
@@ -37,6 +38,7 @@ from rich.console import Console
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import colmap_cli  # noqa: E402
 import quality  # noqa: E402
+import real  # noqa: E402
 import throughput  # noqa: E402
 
 from capture2mesh.capture.alignment import pose_errors  # noqa: E402
@@ -108,6 +110,8 @@ def main() -> None:
                         help="Only the plain-vs-Hi-NeuS rows of this scene (repeatable): "
                              + ", ".join(quality.CHOICES) + f" ({', '.join(quality.OPT_IN)}: only when named).")
     parser.add_argument("--seed", type=int, default=0, help="With --scene: the training seed of both methods.")
+    parser.add_argument("--real", action="store_true",
+                        help="Only the real captures of shared/data/real and the watch photos, with no flags (real.py).")
     args = parser.parse_args()
     if args.seed and not args.scene:
         parser.error("--seed applies to --scene runs only (the full bench trains the example at seeds 0-2)")
@@ -124,6 +128,12 @@ def main() -> None:
             throughput.throughput_rows(args.throughput)
         baseline = f"-vs-{_commit(args.baseline)}" if args.baseline else ""
         _write_results(commit, "-throughput", rows, [], after=baseline)
+        return
+    if args.real:
+        with (contextlib.nullcontext(str(args.keep)) if args.keep else tempfile.TemporaryDirectory()) as folder:
+            Path(folder).mkdir(parents=True, exist_ok=True)
+            prefix = f"{time.strftime('%Y-%m-%d')}-{socket.gethostname()}-real-{commit}"
+            _write_results(commit, "-real", real.real_rows(Path(folder), RESULTS, prefix), [])
         return
     if args.scene:
         scenes = tuple(dict.fromkeys(args.scene))
