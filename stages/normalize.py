@@ -31,7 +31,7 @@ class NormalizeParams:
 
 class NormalizeStage(Stage):
     name = "normalize"
-    version = "6"  # 6: camera coverage (coverage.png, figures, warnings)
+    version = "6"  # 6: camera coverage (coverage.png, figures, warnings); a base's top is no support
     summary = "Centre, orient (z up) and scale the capture so the object fills the unit sphere."
     Params = NormalizeParams
     inputs = ("poses",)

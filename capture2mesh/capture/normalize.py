@@ -5,8 +5,9 @@
    cameras' own mean up direction (phones are held upright); that mean itself when the orbit is
    degenerate or its plane is more than 40° off it (an object on a wall, filmed from the front).
 3. Ground: a RANSAC plane through the sparse points, within 20° of that up, below the centre,
-   refined by least squares on its inliers, with few points under it (else it is part of the
-   object). Where it is wide enough its normal becomes up: gravity for an object on a support.
+   refined by least squares on its inliers, with few points under it beyond its own fit's noise
+   (else it is part of the object — a base's top, a step, a ledge — and the support is sought
+   under it). Where it is wide enough its normal becomes up: gravity for an object on a support.
    An orbit need not be level (the example's, its elevation swinging between 20° and 35°, has
    its plane 3.4–4.1° off the vertical), and a tilted up tilts the export and the ground cut.
 4. Object: sparse points above the ground inside the look-at region; centre and radius from their
@@ -92,15 +93,34 @@ class GroundPlane:
 
 def ground_plane(points: np.ndarray, tolerance: float, rng: np.random.Generator,
                  max_tilt_deg: float = 20.0, refinements: int = 2, max_below_share: float = 0.1) -> GroundPlane | None:
-    """The dominant near-horizontal plane through the points below the centre (z < 0): RANSAC on
-    point triples, then a least-squares plane through the inliers, re-selected and refitted
-    `refinements` times (a triple's plane is tilted by its points' noise; the fit over hundreds
-    of inliers is not). A support has nothing under it: a plane with more points over three
-    tolerances below it than `max_below_share` of its inliers is a part of the object (the top
-    of a book lying on the table, a wall clock's ledge: 72 points below, 73 on it; the grounds of
-    the rendered captures: at most 1 below, 800–1000 on them), never the ground; with no other
-    plane, None."""
+    """The support: the dominant near-horizontal plane through the points below the centre (z < 0)
+    with nothing under it. A plane with more points below it than `max_below_share` of its inliers
+    — over three of its own fit's noise (σ from its inliers' spread) — is a part of the object: the
+    top of a base or a stand's step (the temple: 218 under its base's top, 1251 on it), a book on
+    the table, a wall clock's ledge; the grounds of the rendered captures have 5–8 under, 300–450
+    on them. Then the support is looked for under that plane; with none, None."""
     points = points[points[:, 2] < 0]
+    searched = points
+    for _ in range(4):
+        plane = _dominant_plane(searched, tolerance, rng, max_tilt_deg, refinements, max_below_share)
+        if plane is None:
+            return None
+        offsets = points @ plane.normal - plane.height
+        on_plane = np.abs(offsets) < tolerance
+        spread = 1.4826 * float(np.median(np.abs(offsets[on_plane] - np.median(offsets[on_plane]))))
+        under = offsets < -3 * max(spread, 0.25 * tolerance)
+        if under.sum() <= max_below_share * on_plane.sum():
+            return plane
+        searched = points[under]  # the plane is part of the object: the support lies lower
+    return None
+
+
+def _dominant_plane(points: np.ndarray, tolerance: float, rng: np.random.Generator, max_tilt_deg: float,
+                    refinements: int, max_below_share: float) -> GroundPlane | None:
+    """RANSAC on point triples for the near-horizontal plane with the most inliers and few points
+    over three tolerances under it, then a least-squares plane through the inliers, re-selected and
+    refitted `refinements` times (a triple's plane is tilted by its points' noise; the fit over
+    hundreds of inliers is not)."""
     if len(points) < 30:
         return None
     best_inliers, best = 0, None

@@ -138,6 +138,7 @@ def run_pipeline(
 def _run_locked(configured: list[Configured], workdir: Path, record: RunRecord, options: RunOptions,
                 console: Console, on_stage: Callable[[StageOutcome], None] | None, only: str | None,
                 source: Path | None, outcomes: list[StageOutcome]) -> None:
+    """The body of `run_pipeline`, under the lock: each stage reused or run; `outcomes` filled in order."""
     names = [item.name for item in configured]
     _clean_interrupted(workdir)
     digest = source_digest_of(source) if any(SOURCE in c.stage.inputs for c in configured) else None

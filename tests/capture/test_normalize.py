@@ -118,3 +118,17 @@ def test_the_top_of_a_flat_box_is_not_the_ground_the_table_is():
     result = normalize_scene(centres, forward, camera_up, np.vstack([top, table]))
     assert result.ground_height is not None
     assert abs(result.ground_height - (0 - result.centre[2]) / result.radius) < 0.01
+
+
+def test_the_top_of_a_stepped_base_is_part_of_the_object_and_the_support_is_under_it():
+    """A base of three steps on a featureless floor: the widest, most-pointed step is no ground."""
+    from capture2mesh.capture.normalize import ground_plane
+
+    rng = np.random.default_rng(1)
+    steps = [np.column_stack([rng.uniform(-w, w, (n, 2)), np.full(n, z) + rng.normal(0, 0.002, n)])
+             for w, z, n in ((1.0, -0.34, 400), (0.8, -0.27, 300), (0.6, -0.20, 900))]  # bottom, middle, top
+    temple = rng.normal(size=(1500, 3)) * [0.2, 0.2, 0.3] + [0, 0, 0.2]
+    temple = temple[temple[:, 2] > 0]  # columns and roof, above the centre
+    # The lower steps within three tolerances of the top (the lenient RANSAC test), far beyond its fit's noise.
+    plane = ground_plane(np.vstack([*steps, temple]), tolerance=0.05, rng=np.random.default_rng(0))
+    assert plane is not None and plane.height < -0.25  # under the top step: the steps belong to the object
