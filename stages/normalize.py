@@ -31,7 +31,7 @@ class NormalizeParams:
 
 class NormalizeStage(Stage):
     name = "normalize"
-    version = "6"  # 6: camera coverage (coverage.png, figures, warnings); a base's top is no support
+    version = "7"  # 6: camera coverage; 7: no support with points or cameras under it
     summary = "Centre, orient (z up) and scale the capture so the object fills the unit sphere."
     Params = NormalizeParams
     inputs = ("poses",)

@@ -7,7 +7,7 @@
 3. Ground: a RANSAC plane through the sparse points, within 20° of that up, below the centre,
    refined by least squares on its inliers, with few points under it beyond its own fit's noise
    (else it is part of the object — a base's top, a step, a ledge — and the support is sought
-   under it). Where it is wide enough its normal becomes up: gravity for an object on a support.
+   under it), and no camera under it (else the capture has no support: filmed from below too). Where it is wide enough its normal becomes up: gravity for an object on a support.
    An orbit need not be level (the example's, its elevation swinging between 20° and 35°, has
    its plane 3.4–4.1° off the vertical), and a tilted up tilts the export and the ground cut.
 4. Object: sparse points above the ground inside the look-at region; centre and radius from their
@@ -92,19 +92,24 @@ class GroundPlane:
 
 
 def ground_plane(points: np.ndarray, tolerance: float, rng: np.random.Generator,
-                 max_tilt_deg: float = 20.0, refinements: int = 2, max_below_share: float = 0.1) -> GroundPlane | None:
+                 max_tilt_deg: float = 20.0, refinements: int = 2, max_below_share: float = 0.1,
+                 cameras: np.ndarray | None = None) -> GroundPlane | None:
     """The support: the dominant near-horizontal plane through the points below the centre (z < 0)
     with nothing under it. A plane with more points below it than `max_below_share` of its inliers
     — over three of its own fit's noise (σ from its inliers' spread) — is a part of the object: the
     top of a base or a stand's step (the temple: 218 under its base's top, 1251 on it), a book on
     the table, a wall clock's ledge; the grounds of the rendered captures have 5–8 under, 300–450
-    on them. Then the support is looked for under that plane; with none, None."""
+    on them. Then the support is looked for under that plane; with none, None. No camera can
+    stand under a support either (`cameras`: their centres): a capture filmed from below too (a
+    skull on a stand, photographed from under its jaw) has none."""
     points = points[points[:, 2] < 0]
     searched = points
     for _ in range(4):
         plane = _dominant_plane(searched, tolerance, rng, max_tilt_deg, refinements, max_below_share)
         if plane is None:
             return None
+        if cameras is not None and (cameras @ plane.normal - plane.height < -tolerance).any():
+            return None  # a camera under it: neither it nor any plane under it is a support
         offsets = points @ plane.normal - plane.height
         on_plane = np.abs(offsets) < tolerance
         spread = 1.4826 * float(np.median(np.abs(offsets[on_plane] - np.median(offsets[on_plane]))))
@@ -177,7 +182,8 @@ def normalize_scene(camera_centres: np.ndarray, viewing_directions: np.ndarray, 
     distance = float(np.median(np.linalg.norm(camera_centres - look_at, axis=1)))
     local = (points - look_at) @ rotation.T
     region = np.linalg.norm(local, axis=1) < look_at_fraction * distance
-    plane = ground_plane(local[region], tolerance=0.01 * distance, rng=rng)
+    plane = ground_plane(local[region], tolerance=0.01 * distance, rng=rng,
+                         cameras=(camera_centres - look_at) @ rotation.T)
     ground, up_from, tilt = None, "orbit", None
     if plane is not None:
         ground, tilt = plane.height, float(np.degrees(np.arccos(np.clip(plane.normal[2], -1.0, 1.0))))

@@ -132,3 +132,15 @@ def test_the_top_of_a_stepped_base_is_part_of_the_object_and_the_support_is_unde
     # The lower steps within three tolerances of the top (the lenient RANSAC test), far beyond its fit's noise.
     plane = ground_plane(np.vstack([*steps, temple]), tolerance=0.05, rng=np.random.default_rng(0))
     assert plane is not None and plane.height < -0.25  # under the top step: the steps belong to the object
+
+
+def test_no_plane_with_a_camera_under_it_is_a_support():
+    """Filmed from below too (a skull on a stand): no ground, whatever plane the points hold."""
+    from capture2mesh.capture.normalize import ground_plane
+
+    rng = np.random.default_rng(2)
+    floor = np.column_stack([rng.uniform(-1, 1, (600, 2)), np.full(600, -0.5) + rng.normal(0, 0.002, 600)])
+    above, _, _ = _orbit(target=(0, 0, 0), elevation_deg=30.0)
+    below, _, _ = _orbit(n=8, target=(0, 0, 0), elevation_deg=-60.0)
+    assert ground_plane(floor, 0.02, np.random.default_rng(0), cameras=above) is not None
+    assert ground_plane(floor, 0.02, np.random.default_rng(0), cameras=np.vstack([above, below])) is None
