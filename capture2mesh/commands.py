@@ -12,6 +12,7 @@ from typing import Callable, List, Optional
 import typer
 from rich.table import Table
 
+from capture2mesh import writable
 from capture2mesh.cli import Session, _check_out, _default_preset, _guarded, app
 from capture2mesh.engine.pipeline import load_preset, parse_overrides
 from capture2mesh.errors import InputError, StageFailed
@@ -148,6 +149,7 @@ def batch(
     if executor not in ("local", "ray"):
         raise InputError(f"Unknown executor '{executor}'.", "Use --executor local or --executor ray.")
     captures = discover(folder, skip=(out,))
+    writable.check_folder(out, "--out")
     preset_name = preset or _default_preset()
     pipeline = load_preset(preset_name)
     overrides = parse_overrides(set_)

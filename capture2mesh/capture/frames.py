@@ -33,8 +33,9 @@ class Candidate:
     corrupt: bool = False  # the file is truncated or cannot be decoded: never kept
 
 
-def _corrupt(index: int, stem: str) -> Candidate:
-    return Candidate(index, stem, np.zeros((1, 1, 3), np.uint8), 0.0, 0.0, 0.0,
+def _corrupt(index: int, file_name: str) -> Candidate:
+    """The place of a file that does not decode whole; its `stem` holds the file's whole name."""
+    return Candidate(index, file_name, np.zeros((1, 1, 3), np.uint8), 0.0, 0.0, 0.0,
                      np.zeros((48, 64), np.float32), corrupt=True)
 
 

@@ -23,10 +23,11 @@ PROGRESS = "progress.json"
 LINE_EVERY_S = 30.0
 """Without a terminal (a log file, CI, a batch child) a long step prints a line at least this often."""
 WRITE_EVERY_S = 2.0
+"""How often progress.json is rewritten while a long step runs."""
 
 
 def duration_text(seconds: float) -> str:
-    """"45s", "3m05s", "1h02m"."""
+    """A duration in words: 45s, 3m05s, 1h02m."""
     seconds = int(round(seconds))
     if seconds < 60:
         return f"{seconds}s"
