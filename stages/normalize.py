@@ -31,7 +31,7 @@ class NormalizeParams:
 
 class NormalizeStage(Stage):
     name = "normalize"
-    version = "7"  # 6: camera coverage; 7: no support with points or cameras under it
+    version = "8"  # 6: camera coverage; 7: no support with points or cameras under it; 8: upright up
     summary = "Centre, orient (z up) and scale the capture so the object fills the unit sphere."
     Params = NormalizeParams
     inputs = ("poses",)

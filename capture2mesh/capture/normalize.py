@@ -2,8 +2,9 @@
 
 1. Centre: the point closest to all cameras' optical axes (the object the photographer orbits).
 2. Up: the normal of the plane the camera centres lie on (an orbit), signed to agree with the
-   cameras' own mean up direction (phones are held upright); that mean itself when the orbit is
-   degenerate or its plane is more than 40° off it (an object on a wall, filmed from the front).
+   cameras' own mean up direction (phones are held upright); where the orbit is degenerate (a
+   straight pass, a short arc), the direction square to every camera's level right axis; the mean
+   camera up when its plane is more than 40° off it (an object on a wall, filmed from the front).
 3. Ground: a RANSAC plane through the sparse points, within 20° of that up, below the centre,
    refined by least squares on its inliers, with few points under it beyond its own fit's noise
    (else it is part of the object — a base's top, a step, a ledge — and the support is sought
@@ -53,19 +54,32 @@ def closest_point_to_axes(centres: np.ndarray, directions: np.ndarray) -> np.nda
     return np.linalg.lstsq(lhs, rhs, rcond=None)[0]
 
 
-def orbit_up(centres: np.ndarray, camera_ups: np.ndarray) -> np.ndarray:
-    """Normal of the camera centres' plane, signed by the mean camera up; that mean if degenerate."""
+def orbit_up(centres: np.ndarray, camera_ups: np.ndarray, camera_rights: np.ndarray | None = None) -> np.ndarray:
+    """Normal of the camera centres' plane, signed by the mean camera up. Where that plane is
+    ill-defined (a straight pass, a short arc), the upright-camera up: a phone is held without roll,
+    so its right axis is level and up is the direction square to every camera's right (a video
+    looking down at an apple on a counter: 45–53° of elevation, where the mean camera up, tilted
+    by the pitch, gave 1–8°); the mean camera up where the rights do not pin it down."""
     mean_up = camera_ups.mean(axis=0)
     mean_up /= np.linalg.norm(mean_up)
     offsets = centres - centres.mean(axis=0)
     _, singular, vt = np.linalg.svd(offsets, full_matrices=False)
     if len(centres) < 4 or singular[1] < 0.2 * singular[0]:
-        return mean_up  # a straight pass, not an orbit: the plane is ill-defined
+        return _upright_up(camera_rights, mean_up) if camera_rights is not None else mean_up
     normal = vt[2] if vt[2] @ mean_up > 0 else -vt[2]
     if normal @ mean_up < np.cos(np.radians(40.0)):
         # The cameras' plane is not the ground's: e.g. an object on a wall, filmed from the front.
         return mean_up
     return normal
+
+
+def _upright_up(camera_rights: np.ndarray, mean_up: np.ndarray) -> np.ndarray:
+    """The unit vector most nearly square to all camera right axes, signed by `mean_up`; `mean_up`
+    when the rights barely turn (their second spread under 5 % of the first) or leave it loose."""
+    _, singular, vt = np.linalg.svd(camera_rights, full_matrices=False)
+    if len(camera_rights) < 3 or singular[1] < 0.05 * singular[0] or singular[2] > 0.2 * singular[1]:
+        return mean_up
+    return vt[2] if vt[2] @ mean_up > 0 else -vt[2]
 
 
 def rotation_to_z(up: np.ndarray) -> np.ndarray:
@@ -177,7 +191,7 @@ def normalize_scene(camera_centres: np.ndarray, viewing_directions: np.ndarray, 
     both in-plane axes (a small patch gives a poorly defined normal)."""
     rng = np.random.default_rng(seed)
     look_at = closest_point_to_axes(camera_centres, viewing_directions)
-    up = orbit_up(camera_centres, camera_ups)
+    up = orbit_up(camera_centres, camera_ups, np.cross(viewing_directions, camera_ups))
     rotation = rotation_to_z(up)
     distance = float(np.median(np.linalg.norm(camera_centres - look_at, axis=1)))
     local = (points - look_at) @ rotation.T

@@ -144,3 +144,12 @@ def test_no_plane_with_a_camera_under_it_is_a_support():
     below, _, _ = _orbit(n=8, target=(0, 0, 0), elevation_deg=-60.0)
     assert ground_plane(floor, 0.02, np.random.default_rng(0), cameras=above) is not None
     assert ground_plane(floor, 0.02, np.random.default_rng(0), cameras=np.vstack([above, below])) is None
+
+
+def test_a_short_arc_looking_down_gets_gravity_from_the_level_camera_rights():
+    """A 40° pass looking down 45° at the object, the phone held upright (no roll)."""
+    centres, forward, camera_up = (a[:11] for a in _orbit(n=100, elevation_deg=45.0, target=(0, 0, 0)))
+    right = np.cross(forward, camera_up)
+    assert np.degrees(np.arccos(orbit_up(centres, camera_up) @ [0, 0, 1])) > 30  # the pitched mean up
+    up = orbit_up(centres, camera_up, right)
+    assert np.degrees(np.arccos(np.clip(up @ [0, 0, 1], -1, 1))) < 1.0
