@@ -72,6 +72,11 @@ class FramesStage(Stage):
             if not paths:
                 raise InputError(f"The folder {source} holds no images.",
                                  f"Put JPEG/PNG images in it ({', '.join(sorted(capture.IMAGE_SUFFIXES))}).")
+            if len(paths) < params.min_frames:
+                raise InputError(
+                    f"The folder {source.name} holds {len(paths)} image{'' if len(paths) == 1 else 's'}; at least "
+                    f"{params.min_frames} are needed to reconstruct an object.",
+                    "Add photos all round the object (every 10–20°, and a higher ring), or film a video orbit.")
             crop_to = capture.common_size(source)
             if crop_to is not None:
                 ctx.warn(f"the images differ slightly in size: all are centre-cropped to {crop_to[0]}×{crop_to[1]}")

@@ -123,7 +123,7 @@ def decodes_whole(path: Path) -> bool:
         return False
 
 
-SIZE_TOLERANCE = 0.02
+SIZE_TOLERANCE = 0.05
 """Images whose sides differ by at most this fraction (crops of one video) are centre-cropped to
 their common size; larger differences are refused (one shared camera is assumed)."""
 

@@ -67,7 +67,7 @@ def test_blurred_and_repeated_frames_are_rejected(tiny_example, tmp_path):
 def test_bad_input_is_a_clear_error_and_caches_nothing(tiny_example, tmp_path, case):
     images = example_images(tiny_example)
     expected = {"empty": "empty", "text": "Cannot read", "black": "underexposed",
-                "two_images": "Only 2 usable frames", "mixed_sizes": "mixed sizes",
+                "two_images": "holds 2 images; at least 20 are needed", "mixed_sizes": "mixed sizes",
                 "one_second": "only 1.0 s long", "uniform": "blurred or featureless"}[case]
     if case == "empty":
         source = tmp_path / "empty.mp4"
@@ -85,7 +85,7 @@ def test_bad_input_is_a_clear_error_and_caches_nothing(tiny_example, tmp_path, c
         source = folder_from(tmp_path / "two", images[:2])
     else:
         source = folder_from(tmp_path / "mixed", [images[0], cv2.resize(images[1], (80, 60)), images[2]])
-    result = run_frames(source, tmp_path / "w")
+    result = run_frames(source, tmp_path / "w", *(["frames.min_frames=2"] if case == "mixed_sizes" else []))
     assert result.exit_code == 2, result.output
     assert expected in " ".join(result.output.split())
     assert "Traceback" not in result.output
