@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -26,7 +27,8 @@ from capture2mesh.engine.pipeline import load_preset
 from capture2mesh.engine.runner import RunOptions, RunRecord, run_pipeline
 from capture2mesh.errors import UserFacingError
 
-SHARED = Path(__file__).resolve().parents[2] / "shared"
+SHARED = Path(os.environ.get("CAPTURE2MESH_SHARED") or Path(__file__).resolve().parents[2] / "shared")
+"""The shared folder (`../shared` beside the checkout, or $CAPTURE2MESH_SHARED), holding data/."""
 TEMPLE_BOX_M = np.array([0.078626 + 0.023121, 0.121636 + 0.038009, -0.017395 + 0.091940])
 """Extents of the temple's tight bounding box, from its README.txt (metres)."""
 
@@ -40,6 +42,7 @@ def captures(shared: Path) -> dict[str, Path]:
 
 
 def run_capture(source: Path, work: Path, overrides: dict) -> tuple[float, dict, str | None]:
+    """Seconds, each finished stage's manifest, and the message of a refusal (None when it ran through)."""
     configured = load_preset("preview").configure(overrides)
     record = RunRecord(source=str(source), preset="preview", overrides=overrides)
     start, outcomes = time.perf_counter(), {}
