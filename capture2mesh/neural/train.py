@@ -155,7 +155,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         inv_s = fields.variance.inv_s().detach().item()
         if not torch.isfinite(loss) or not math.isfinite(inv_s) or inv_s > 1e5:
             raise StageFailed(
-                f"Training diverged at step {step} (loss {float(loss):.4g}, inv_s {inv_s:.4g}).",
+                f"Training diverged at step {step} (loss {float(loss.detach()):.4g}, inv_s {inv_s:.4g}).",
                 "Run again with a lower learning rate (--set train.learning_rate=0.005) or another seed "
                 "(--set train.seed=1).")
         optimizer.step()
