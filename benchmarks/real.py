@@ -24,7 +24,7 @@ from rich.console import Console
 
 from capture2mesh.capture.alignment import similarity
 from capture2mesh.engine.pipeline import load_preset
-from capture2mesh.engine.runner import RunOptions, RunRecord, run_pipeline
+from capture2mesh.engine.runner import RunOptions, RunRecord, run_pipeline, stage_status
 from capture2mesh.errors import UserFacingError
 
 SHARED = Path(os.environ.get("CAPTURE2MESH_SHARED") or Path(__file__).resolve().parents[2] / "shared")
@@ -55,8 +55,6 @@ def run_capture(source: Path, work: Path, overrides: dict) -> tuple[float, dict,
 
 
 def _outcomes_so_far(work: Path, configured: list, record: RunRecord) -> dict:
-    from capture2mesh.engine.runner import stage_status
-
     return {row["stage"]: {"figures": row["figures"], "duration_s": row["duration_s"]}
             for row in stage_status(work, configured, record) if row["state"] == "SUCCESS"}
 

@@ -57,9 +57,8 @@ def closest_point_to_axes(centres: np.ndarray, directions: np.ndarray) -> np.nda
 def orbit_up(centres: np.ndarray, camera_ups: np.ndarray, camera_rights: np.ndarray | None = None) -> np.ndarray:
     """Normal of the camera centres' plane, signed by the mean camera up. Where that plane is
     ill-defined (a straight pass, a short arc), the upright-camera up: a phone is held without roll,
-    so its right axis is level and up is the direction square to every camera's right (a video
-    looking down at an apple on a counter: 45–53° of elevation, where the mean camera up, tilted
-    by the pitch, gave 1–8°); the mean camera up where the rights do not pin it down."""
+    so its right axis is level and up is the direction square to every camera's right (the mean
+    camera up tilts with the cameras' pitch); the mean camera up where the rights do not pin it down."""
     mean_up = camera_ups.mean(axis=0)
     mean_up /= np.linalg.norm(mean_up)
     offsets = centres - centres.mean(axis=0)
@@ -111,9 +110,8 @@ def ground_plane(points: np.ndarray, tolerance: float, rng: np.random.Generator,
     """The support: the dominant near-horizontal plane through the points below the centre (z < 0)
     with nothing under it. A plane with more points below it than `max_below_share` of its inliers
     — over three of its own fit's noise (σ from its inliers' spread) — is a part of the object: the
-    top of a base or a stand's step (the temple: 218 under its base's top, 1251 on it), a book on
-    the table, a wall clock's ledge; the grounds of the rendered captures have 5–8 under, 300–450
-    on them. Then the support is looked for under that plane; with none, None. No camera can
+    top of a base or a stand's step, a book on the table, a wall clock's ledge. Then the support is
+    looked for under that plane; with none, None. No camera can
     stand under a support either (`cameras`: their centres): a capture filmed from below too (a
     skull on a stand, photographed from under its jaw) has none."""
     points = points[points[:, 2] < 0]
