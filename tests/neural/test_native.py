@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -194,3 +196,26 @@ def test_the_nearest_kernel_gives_ties_to_the_first_point():
     b = torch.tensor([[1.0, 0, 0], [0, 1.0, 0], [-1.0, 0, 0]] * 5)  # 15 points: each distance three times
     a = torch.tensor([[0.0, 0, 0], [0.0, 2, 0], [-2.0, 0, 0]])
     assert kernel.nearest_index(a, b).tolist() == [0, 1, 2]  # as torch.argmin
+
+
+def test_the_kernel_cache_is_private_and_a_tampered_library_is_rebuilt(monkeypatch, tmp_path):
+    folder = tmp_path / "native"
+    folder.mkdir(mode=0o777)
+    folder.chmod(0o777)
+    monkeypatch.setattr(native, "_loaded", {})
+    monkeypatch.setenv("CAPTURE2MESH_CACHE", str(tmp_path))
+    assert native.load() is not None
+    assert folder.stat().st_mode & 0o777 == 0o700
+    (library,) = folder.glob("kernels-*.so")
+    tampered = library.read_bytes()[:-64] + bytes(64)
+    (tmp_path / "other.so").write_bytes(tampered)  # same name, other bytes: loaded, it could run anything
+    (tmp_path / "other.so").replace(library)  # a new file: this process has the old one mapped
+    monkeypatch.setattr(native, "_loaded", {})
+    assert native.load() is not None and library.read_bytes() != tampered
+    assert native.is_intact(library, native.library_key(native._compiler()[1]))
+
+
+def test_the_kernel_key_holds_the_compiler():
+    assert native.library_key(b"/usr/bin/gcc-12 gcc 12.2.0") != native.library_key(b"/usr/bin/clang clang 16.0.6")
+    library = Path("kernels-0.so")
+    assert not native.is_intact(library, native.library_key(b"cc"))  # no record: never trusted

@@ -1,11 +1,17 @@
-"""The compiled C kernels (grid.c, mlp.c, render.c, nearest.c): built once per machine with the system's C compiler into
-~/.cache/capture2mesh (or $CAPTURE2MESH_CACHE), loaded with ctypes. Where no compiler is at hand,
-`load()` returns None and every caller takes its PyTorch path (same results, slower)."""
+"""The compiled C kernels (grid.c, mlp.c, render.c, nearest.c): built at first use with the system's C compiler
+into ~/.cache/capture2mesh/native (or $CAPTURE2MESH_CACHE/native), loaded with ctypes. Where no compiler is at
+hand, `load()` returns None and every caller takes its PyTorch path (same results, slower).
+
+The wheel ships the C sources, not a built library, so that each machine compiles for its own CPU
+(-march=native). The cache folder is the user's own (mode 0700), a library is named by a key over
+the sources, the flags, the compiler and the CPU, and its recorded SHA-256 is checked before it is
+loaded: a file that does not match is rebuilt, never loaded."""
 
 from __future__ import annotations
 
 import ctypes
 import hashlib
+import json
 import os
 import platform
 import shutil
@@ -19,8 +25,7 @@ import torch
 SOURCES = tuple(Path(__file__).with_name(name) for name in ("grid.c", "mlp.c", "render.c", "nearest.c"))
 FLAGS = ("-O3", "-fPIC", "-shared", "-fopenmp", "-std=gnu99")
 TUNED = ("-march=native",)
-"""Tried first: the kernels ran 10–20 % faster here with the CPU's own vector units. The library is cached
-under this CPU's identity, so a cache shared with another CPU never loads it there."""
+"""Tried first, for the CPU's own vector units (docs/decisions.md); a compiler that refuses it builds without."""
 _lock = threading.Lock()
 _loaded: dict[str, object] = {}
 
@@ -28,6 +33,19 @@ _loaded: dict[str, object] = {}
 def _cache_dir() -> Path:
     root = os.environ.get("CAPTURE2MESH_CACHE") or Path.home() / ".cache" / "capture2mesh"
     return Path(root) / "native"
+
+
+def private_cache_dir() -> Path:
+    """The kernel folder, made 0700 if it is not: another user must not be able to plant a library there."""
+    folder = _cache_dir()
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    info = folder.stat()
+    if info.st_uid != os.getuid():
+        raise PermissionError(f"the kernel cache {folder} belongs to another user; "
+                              "set CAPTURE2MESH_CACHE to a folder of your own")
+    if info.st_mode & 0o077:
+        folder.chmod(0o700)
+    return folder
 
 
 def _cpu_identity() -> bytes:
@@ -39,12 +57,40 @@ def _cpu_identity() -> bytes:
         return platform.processor().encode()
 
 
-def _compile(library: Path) -> None:
+def _compiler() -> tuple[str, bytes]:
+    """The C compiler ($CC, else cc or gcc) and its identity: its resolved path and version line."""
     wanted = os.environ.get("CC")
     compiler = shutil.which(wanted) if wanted else (shutil.which("cc") or shutil.which("gcc"))
     if compiler is None:
         raise OSError(f"no C compiler found ({wanted or 'cc, gcc'})")
-    library.parent.mkdir(parents=True, exist_ok=True)
+    version = subprocess.run([compiler, "--version"], check=False, capture_output=True, text=True, timeout=30).stdout
+    return compiler, (os.path.realpath(compiler) + (version.splitlines() or [""])[0]).encode()
+
+
+def library_key(compiler_identity: bytes) -> str:
+    """What the built library depends on: the sources, the flags, the compiler and the CPU."""
+    return hashlib.sha256(b"".join(source.read_bytes() for source in SOURCES) + " ".join(FLAGS + TUNED).encode()
+                          + platform.machine().encode() + _cpu_identity() + compiler_identity).hexdigest()
+
+
+def _file_digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _record_path(library: Path) -> Path:
+    return library.with_suffix(".json")
+
+
+def is_intact(library: Path, key: str) -> bool:
+    """Whether `library` was built for `key` and is byte for byte what was built."""
+    try:
+        record = json.loads(_record_path(library).read_text())
+        return record.get("key") == key and record.get("sha256") == _file_digest(library)
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def _compile(compiler: str, library: Path, key: str) -> None:
     sources = [str(source) for source in SOURCES]
     with tempfile.TemporaryDirectory(dir=library.parent) as scratch:
         built = Path(scratch) / library.name
@@ -54,20 +100,23 @@ def _compile(library: Path) -> None:
         except subprocess.CalledProcessError:  # a compiler that does not know -march=native
             subprocess.run([compiler, *FLAGS, *sources, "-o", str(built), "-lm"], check=True,
                            capture_output=True, text=True, timeout=120)
+        record = Path(scratch) / "record.json"
+        record.write_text(json.dumps({"key": key, "sha256": _file_digest(built)}))
         os.replace(built, library)  # atomic: concurrent builders never load a half-written file
+        os.replace(record, _record_path(library))
 
 
-def load() -> "Kernels | None":
+def load() -> Kernels | None:
     """The compiled kernels, or None (and the reason in `load_error()`) if they cannot be built."""
     with _lock:
         if "kernels" in _loaded or "error" in _loaded:
             return _loaded.get("kernels")  # type: ignore[return-value]
-        digest = hashlib.sha256(b"".join(source.read_bytes() for source in SOURCES)
-                                + " ".join(FLAGS + TUNED).encode() + platform.machine().encode() + _cpu_identity())
-        library = _cache_dir() / f"kernels-{digest.hexdigest()[:16]}.so"
         try:
-            if not library.exists():
-                _compile(library)
+            compiler, identity = _compiler()
+            key = library_key(identity)
+            library = private_cache_dir() / f"kernels-{key[:16]}.so"
+            if not is_intact(library, key):
+                _compile(compiler, library, key)
             _loaded["kernels"] = Kernels(ctypes.CDLL(str(library)))
         except (OSError, subprocess.SubprocessError) as error:
             _loaded["error"] = f"{type(error).__name__}: {getattr(error, 'stderr', '') or error}"
