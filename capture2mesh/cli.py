@@ -21,6 +21,7 @@ from rich.table import Table
 from capture2mesh import __version__, writable
 from capture2mesh.engine import params as params_mod
 from capture2mesh.engine.context import progress_text
+from capture2mesh.engine.lock import die_with_the_starter
 from capture2mesh.engine.manifest import write_json_atomic
 from capture2mesh.engine.report import REPORT, brief_figures, write_report
 from capture2mesh.engine.pipeline import load_preset, parse_overrides, presets
@@ -325,6 +326,7 @@ from capture2mesh import commands  # noqa: E402,F401
 
 
 def main() -> None:
+    die_with_the_starter()
     app()
 
 

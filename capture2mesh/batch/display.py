@@ -9,6 +9,11 @@ from capture2mesh.batch.driver import DONE, FAILED, CaptureResult
 
 
 def print_capture(console: Console, result: CaptureResult) -> None:
+    for segment in result.segments:
+        for retry in segment["retries"]:
+            console.print(f"[yellow]retried[/yellow] [bold]{result.name}[/bold] {segment['stages'][0]}…"
+                          f"{segment['stages'][-1]}: its node was lost ({retry['error']})", highlight=False,
+                          soft_wrap=True)
     if result.status == DONE:
         ran = ", ".join(result.recomputed) or "nothing (all cached)"
         console.print(f"[green]done[/green] [bold]{result.name}[/bold] ({result.seconds:.0f} s; computed: {ran}) "

@@ -51,6 +51,7 @@ class CaptureResult:
     workdir: str
     status: str = INTERRUPTED
     stages: list[dict[str, Any]] = field(default_factory=list)
+    segments: list[dict[str, Any]] = field(default_factory=list)  # per segment run: stages, node, seconds, retries
     outputs: list[str] = field(default_factory=list)
     error: str | None = None
     failed_stage: str | None = None
@@ -86,6 +87,8 @@ def process_capture(capture: Capture, plan: BatchPlan, executor: Executor, outdi
                            overrides=plan.overrides, until=segment.last, threads=plan.threads,
                            log=(workdir / "batch.log").resolve())
         outcome = executor.run(task, segment.gpu)
+        result.segments.append({"stages": list(segment.stages), "node": outcome.node, "seconds": outcome.seconds,
+                                "returncode": outcome.returncode, "retries": outcome.retries})
         ours = [row for row in outcome.stages if row["stage"] in segment.stages]  # `--until` lists earlier ones too
         result.stages += [dict(row, figures=_scalars(row.get("figures", {}))) for row in ours]
         if outcome.returncode != 0:

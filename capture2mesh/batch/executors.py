@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import queue
+import re
 import subprocess
 import threading
 from typing import Any
@@ -74,9 +75,31 @@ class LocalExecutor:
         pass
 
 
+NODE_RETRIES = 3
+"""How many times a segment whose node (or Ray worker) was lost is started again on the nodes left. A segment
+that fails for its own reasons (bad input, a stage error) returns its exit code and is never retried."""
+
+
+def run_segment_on_node(task: SegmentTask) -> SegmentResult:
+    """`run_segment` as a Ray task: the result names the node it ran on."""
+    import ray
+
+    result = run_segment(task)
+    result.node = ray.get_runtime_context().get_node_id()
+    return result
+
+
+def _lost_node(error: Exception) -> dict[str, str | None]:
+    message = str(error)
+    node = re.search(r"node ID: ([0-9a-f]+)", message)
+    return {"node": node.group(1) if node else None, "error": f"{type(error).__name__}: {message.splitlines()[0]}"}
+
+
 class RayExecutor:
     """Each segment is a Ray task asking for `threads` CPUs (and one GPU for a GPU segment when the
-    cluster has GPUs). Work directories must be on a filesystem every node sees at the same path."""
+    cluster has GPUs), spread over the nodes. A segment whose node dies is started again elsewhere
+    (up to NODE_RETRIES times) and resumes from the stage cache and the training checkpoints, so work
+    directories must be on a filesystem every node sees at the same path."""
 
     name = "ray"
 
@@ -98,30 +121,44 @@ class RayExecutor:
                 raise InputError(f"Cannot start or reach Ray at {address or 'a local instance'}: {error}",
                                  "Check --address (e.g. 'auto' on a cluster node, or ray://HOST:10001), "
                                  "or use --executor local.") from error
-        resources = ray.cluster_resources()
-        self.gpus = int(resources.get("GPU", 0))
-        self.cpus = int(resources.get("CPU", 1))
-        self._remote = ray.remote(run_segment)
+        self.gpus = int(ray.cluster_resources().get("GPU", 0))
+        self.cpus = int(max((node["Resources"].get("CPU", 0) for node in ray.nodes() if node["Alive"]), default=1))
+        """The largest node's CPUs: a segment asking for more could never be placed."""
+        self._remote = ray.remote(max_retries=0)(run_segment_on_node)  # retried here, where it is recorded
+        exceptions = ray.exceptions
+        self._node_lost = (exceptions.NodeDiedError, exceptions.WorkerCrashedError, exceptions.LocalRayletDiedError,
+                           exceptions.ObjectLostError, exceptions.OwnerDiedError)
         self._running: set[Any] = set()
         self._lock = threading.Lock()
         self._cancelled = threading.Event()
 
     def run(self, task: SegmentTask, gpu: bool) -> SegmentResult:
-        if self._cancelled.is_set():
-            return _interrupted()
-        request = {"num_cpus": min(task.threads, self.cpus), "num_gpus": 1 if gpu and self.gpus else 0}
-        reference = self._remote.options(**request).remote(task)
-        with self._lock:
-            self._running.add(reference)
-        try:
-            return self._ray.get(reference)
-        except (self._ray.exceptions.TaskCancelledError, self._ray.exceptions.RayTaskError) as error:
-            if self._cancelled.is_set():
-                return _interrupted()
-            return SegmentResult(1, [], f"the Ray task failed: {error}", 0.0)
-        finally:
+        request = {"num_cpus": min(task.threads, self.cpus), "num_gpus": 1 if gpu and self.gpus else 0,
+                   "scheduling_strategy": "SPREAD"}
+        retries: list[dict] = []
+        while not self._cancelled.is_set():
+            reference = self._remote.options(**request).remote(task)
             with self._lock:
-                self._running.discard(reference)
+                self._running.add(reference)
+            try:
+                result = self._ray.get(reference)
+                result.retries = retries
+                return result
+            except self._node_lost as error:
+                if self._cancelled.is_set():
+                    break
+                retries.append(_lost_node(error))
+                if len(retries) > NODE_RETRIES:
+                    return SegmentResult(1, [], f"its node was lost {len(retries)} times; the last: "
+                                         f"{retries[-1]['error']}", 0.0, node="", retries=retries)
+            except (self._ray.exceptions.TaskCancelledError, self._ray.exceptions.RayTaskError) as error:
+                if self._cancelled.is_set():
+                    break
+                return SegmentResult(1, [], f"the Ray task failed: {error}", 0.0, node="", retries=retries)
+            finally:
+                with self._lock:
+                    self._running.discard(reference)
+        return _interrupted()
 
     def cancel(self) -> None:
         self._cancelled.set()

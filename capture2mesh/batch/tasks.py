@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -18,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from capture2mesh.engine.lock import PARENT_PID_VARIABLE
 from capture2mesh.engine.manifest import read_json
 from capture2mesh.engine.pipeline import Configured
 from capture2mesh.errors import EXIT_INTERRUPTED
@@ -65,6 +67,8 @@ class SegmentResult:
     stages: list[dict[str, Any]]  # per stage: state (cached/ran), key, duration_s, figures
     error: str | None
     seconds: float
+    node: str = field(default_factory=socket.gethostname)  # where it ran: the host, or the Ray node id
+    retries: list[dict[str, Any]] = field(default_factory=list)  # per earlier attempt lost with its node: node, error
 
     @property
     def interrupted(self) -> bool:
@@ -94,7 +98,7 @@ def run_segment(task: SegmentTask, on_start: Callable[[subprocess.Popen], None] 
     keeps every stage it finished."""
     started = time.monotonic()
     task.log.parent.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ, **task.env)
+    env = dict(os.environ, **task.env, **{PARENT_PID_VARIABLE: str(os.getpid())})  # it dies with this process
     for variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
         env[variable] = str(task.threads)
     with tempfile.TemporaryDirectory(prefix="c2m-segment-") as scratch, open(task.log, "a") as log:

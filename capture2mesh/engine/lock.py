@@ -27,6 +27,9 @@ LOCK_NAME = ".lock"
 DYING_WAIT_S = 5.0
 """How long a new run waits for the stage processes of a dead run to be gone before refusing."""
 _PR_SET_PDEATHSIG = 1
+PARENT_PID_VARIABLE = "CAPTURE2MESH_PARENT_PID"
+"""Set by whoever starts a `capture2mesh` process that must not outlive it (batch segments): the process
+calls `die_with_parent` on that pid as it starts."""
 
 
 class WorkdirLock:
@@ -110,6 +113,14 @@ def die_with_parent(parent_pid: int) -> None:
         ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
     if os.getppid() != parent_pid:
         os._exit(1)
+
+
+def die_with_the_starter() -> None:
+    """`die_with_parent` for a process whose starter named itself in PARENT_PID_VARIABLE (taken out of the
+    environment, so that the process's own children are not bound to the starter)."""
+    parent = os.environ.pop(PARENT_PID_VARIABLE, "")
+    if parent.isdigit():
+        die_with_parent(int(parent))
 
 
 def _owner(path: Path) -> dict:
