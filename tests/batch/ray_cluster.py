@@ -86,8 +86,8 @@ def _start(arguments: list[str], log: Path) -> Node:
 
 
 def _alive_nodes(address: str) -> list[dict]:
-    probe = ("import json, ray; ray.init(address=%r, log_to_driver=False); "
-             "print(json.dumps([n for n in ray.nodes() if n['Alive']]))" % address)
+    probe = (f"import json, ray; ray.init(address={address!r}, log_to_driver=False); "
+             "print(json.dumps([n for n in ray.nodes() if n['Alive']]))")
     result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60, check=False)
     return json.loads(result.stdout.strip().splitlines()[-1]) if result.returncode == 0 else []
 

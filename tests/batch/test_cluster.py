@@ -53,7 +53,8 @@ def _record(out: Path) -> dict[str, dict]:
 def test_a_batch_runs_on_both_nodes_and_a_bad_capture_is_not_retried(tiny_example, tmp_path, cluster):
     captures = _captures(tiny_example, tmp_path / "captures", ("a", "b", "c"), corrupt=True)
     out = tmp_path / "out"
-    batch = subprocess.run(_batch(captures, out, cluster, steps=60), capture_output=True, text=True, timeout=800)
+    batch = subprocess.run(_batch(captures, out, cluster, steps=60), capture_output=True, text=True, timeout=800,
+                           check=False)
     assert batch.returncode == 1, batch.stderr[-3000:]  # the broken capture
     record = _record(out)
     for name in ("a", "b", "c"):
