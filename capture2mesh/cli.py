@@ -155,6 +155,25 @@ def _check_out(pipeline_products: dict, out: Optional[Path], preset: str, last_s
         )
 
 
+def _size_option(flag: str, what: str) -> Any:
+    return typer.Option(None, flag, min=0.0, help=f"{what} in metres: the export is scaled to it.")
+
+
+HEIGHT = _size_option("--height", "The object's measured height")
+WIDTH = _size_option("--width", "The long side of its footprint")
+DEPTH = _size_option("--depth", "The short side of its footprint")
+MARKER_SIZE = typer.Option(None, "--marker-size", min=0.0,
+                           help="The printed marker's black square side in metres (`capture2mesh marker`).")
+
+
+def size_overrides(height: Optional[float], width: Optional[float], depth: Optional[float],
+                   marker_size: Optional[float]) -> list[str]:
+    """--height/--width/--depth/--marker-size as the --set overrides they stand for."""
+    values = {"export.height_m": height, "export.width_m": width, "export.depth_m": depth,
+              "scale.marker_size_m": marker_size}
+    return [f"{name}={value}" for name, value in values.items() if value is not None]
+
+
 @app.command()
 @_guarded
 def run(
@@ -170,6 +189,10 @@ def run(
     threads: int = typer.Option(0, "--threads", help="Threads per stage (0 = all cores). Not part of the cache key: neither the poses nor a CPU training depend on it."),
     formats: Optional[str] = typer.Option(None, "--formats", help="Several formats at once, e.g. glb,usdz,ply,obj: written beside --out with those suffixes."),
     summary: Optional[Path] = typer.Option(None, "--summary", help="Also write a JSON summary of this run (per stage: cached or ran, key, duration, figures)."),
+    height: Optional[float] = HEIGHT,
+    width: Optional[float] = WIDTH,
+    depth: Optional[float] = DEPTH,
+    marker_size: Optional[float] = MARKER_SIZE,
 ) -> None:
     """Run the whole pipeline on a capture, reusing every stage whose inputs did not change."""
     session: Session = ctx.obj
@@ -177,6 +200,7 @@ def run(
         raise InputError(f"The input {input} does not exist.", "Check the path and try again.")
     preset_name = preset or _default_preset()
     pipeline = load_preset(preset_name)
+    set_ = [*set_, *size_overrides(height, width, depth, marker_size)]
     overrides = parse_overrides(set_)
     configured = pipeline.configure(overrides)
     targets = _targets(out, formats)
@@ -194,8 +218,14 @@ def run(
     options = RunOptions(until=until, from_stage=from_stage, force=tuple(force), threads=threads,
                          show_progress=not session.quiet)
     reports: list[Optional[Path]] = []
-    run_pipeline(configured, workdir, record, options, session.console,
-                 on_stage=_on_stage(session, summary, {"workdir": str(workdir), "preset": preset_name}),
+    outcomes: dict[str, StageOutcome] = {}
+    show = _on_stage(session, summary, {"workdir": str(workdir), "preset": preset_name})
+
+    def on_stage(outcome: StageOutcome) -> None:
+        outcomes[outcome.name] = outcome
+        show(outcome)
+
+    run_pipeline(configured, workdir, record, options, session.console, on_stage=on_stage,
                  on_finish=lambda: reports.append(_write_report(session, workdir, configured, record)))
     report = reports[0] if reports else None
     for target in targets:
@@ -204,6 +234,9 @@ def run(
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(produced, target)
         session.console.print(f"[bold green]wrote[/bold green] {target}")
+    size_note = outcomes["export"].manifest.get("figures", {}).get("size_note") if "export" in outcomes else None
+    if size_note:  # said at the end too, where a cached run would not repeat the stage's warning
+        session.console.print(f"[yellow]{size_note[0].upper() + size_note[1:]}.[/yellow]", highlight=False)
     if report is not None:
         session.console.print(f"report: {report}")
     session.console.print(f"work directory: {workdir}  (see `capture2mesh status --work {workdir}`)")

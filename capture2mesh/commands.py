@@ -13,7 +13,7 @@ import typer
 from rich.table import Table
 
 from capture2mesh import writable
-from capture2mesh.cli import Session, _check_out, _default_preset, _guarded, app
+from capture2mesh.cli import MARKER_SIZE, Session, _check_out, _default_preset, _guarded, app, size_overrides
 from capture2mesh.engine.pipeline import load_preset, parse_overrides
 from capture2mesh.errors import InputError, StageFailed
 
@@ -30,6 +30,11 @@ def example(
     mesh: Optional[Path] = typer.Option(None, help="A textured mesh (OBJ/PLY/GLB) to render instead of the procedural object."),
     mesh_up: str = typer.Option("y", help="The mesh file's up axis: y (glTF, most OBJ exports) or z (many scans)."),
     supersample: int = typer.Option(2, help="Antialiasing: rays per pixel along each axis."),
+    marker_size: float = typer.Option(0.0, "--marker-size", min=0.0, max=2.0,
+                                      help="Lay a printed marker this wide (scene units = metres) beside the object."),
+    marker_pattern: str = typer.Option("aruco4x4", "--marker-pattern", help="The marker's pattern: aruco4x4, "
+                                       "aruco5x5, aruco6x6 or apriltag36h11."),
+    marker_id: int = typer.Option(0, "--marker-id", min=0, help="The marker's id in its pattern."),
 ) -> None:
     """Render the bundled example capture: an orbit video of a textured object, with ground truth."""
     from capture2mesh.synthetic.render import ExampleSpec, render_example
@@ -42,8 +47,10 @@ def example(
         raise InputError(f"The mesh {mesh} does not exist.", "Check the path.")
     if mesh_up not in MESH_UP_AXES:
         raise InputError(f"--mesh-up {mesh_up} is not an axis this command knows.", "Use --mesh-up y or --mesh-up z.")
+    _check_marker(marker_pattern, marker_id)
     spec = ExampleSpec(frames=frames, width=width, height=height, seed=seed,
-                       mesh=str(mesh) if mesh else None, mesh_up=mesh_up, supersample=supersample)
+                       mesh=str(mesh) if mesh else None, mesh_up=mesh_up, supersample=supersample,
+                       marker_size=marker_size, marker_pattern=marker_pattern, marker_id=marker_id)
     temporary = out_dir.with_name(f".{out_dir.name}.partial")
     shutil.rmtree(temporary, ignore_errors=True)
     try:
@@ -56,6 +63,42 @@ def example(
         shutil.rmtree(out_dir)
     temporary.rename(out_dir)
     session.console.print(f"[bold green]wrote[/bold green] {out_dir / 'video.mp4'} and its ground truth")
+
+
+def _check_marker(pattern: str, marker_id: int) -> None:
+    import cv2
+
+    from capture2mesh.capture.marker import PATTERNS
+
+    if pattern not in PATTERNS:
+        raise InputError(f"Unknown marker pattern '{pattern}'.", f"Use one of: {', '.join(PATTERNS)}.")
+    count = cv2.aruco.getPredefinedDictionary(PATTERNS[pattern]).bytesList.shape[0]
+    if marker_id >= count:
+        raise InputError(f"Pattern {pattern} has ids 0 to {count - 1}, not {marker_id}.", "Choose an id in that range.")
+
+
+@app.command()
+@_guarded
+def marker(
+    ctx: typer.Context,
+    out: Path = typer.Argument(..., help="The PDF to write (an A4 sheet)."),
+    size: float = typer.Option(0.1, "--size", min=0.02, max=0.18, help="The black square's side in metres (fits A4)."),
+    pattern: str = typer.Option("aruco4x4", "--pattern", help="aruco4x4, aruco5x5, aruco6x6 or apriltag36h11."),
+    marker_id: int = typer.Option(0, "--id", min=0, help="The marker's id in its pattern."),
+) -> None:
+    """Write a printable marker sheet: with it in view, `run --marker-size` exports in real metres."""
+    from capture2mesh.capture.marker import write_sheet
+
+    session: Session = ctx.obj
+    _check_marker(pattern, marker_id)
+    if out.suffix.lower() != ".pdf":
+        raise InputError(f"{out} is not a .pdf file.", "Name the sheet e.g. marker.pdf.")
+    writable.check_file(out, "OUT")
+    temporary = out.with_name(f".{out.name}.partial")
+    write_sheet(temporary, pattern, marker_id, size)
+    temporary.replace(out)
+    session.console.print(f"[bold green]wrote[/bold green] {out}: print it at 100 %, then run with "
+                          f"--marker-size {size:g}", highlight=False)
 
 
 @app.command("eval")
@@ -135,6 +178,7 @@ def batch(
     executor: str = typer.Option("local", "--executor", help="'local' (child processes here) or 'ray' (Ray tasks)."),
     address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address (e.g. 'auto'); default: a local Ray instance."),
     formats: str = typer.Option("glb,usdz", "--formats", help="Comma-separated product formats to write per capture."),
+    marker_size: Optional[float] = MARKER_SIZE,
 ) -> None:
     """Process every capture in a folder; one failure never stops the others; a re-run resumes."""
     from capture2mesh.batch.discover import discover
@@ -152,6 +196,7 @@ def batch(
     writable.check_folder(out, "--out")
     preset_name = preset or _default_preset()
     pipeline = load_preset(preset_name)
+    set_ = [*set_, *size_overrides(None, None, None, marker_size)]
     overrides = parse_overrides(set_)
     configured = pipeline.configure(overrides)
     suffixes = [f".{f.strip().lower().lstrip('.')}" for f in formats.split(",") if f.strip()]

@@ -8,6 +8,7 @@ from capture2mesh.stages.extract import ExtractStage
 from capture2mesh.stages.frames import FramesStage
 from capture2mesh.stages.normalize import NormalizeStage
 from capture2mesh.stages.poses import PosesStage
+from capture2mesh.stages.scale import ScaleStage
 from capture2mesh.stages.train import TrainStage
 
 PIPELINE = Pipeline(
@@ -17,6 +18,7 @@ PIPELINE = Pipeline(
         Step(FramesStage, {"target_frames": 150, "max_side": 1600}),
         Step(PosesStage),
         Step(NormalizeStage),
+        Step(ScaleStage),
         Step(TrainStage, {
             "steps": 20000, "rays_per_step": 4096, "grid_levels": 16, "grid_log2_table": 19,
             "grid_max_resolution": 2048, "coarse_samples": 64, "fine_samples": 64,

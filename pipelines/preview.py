@@ -8,6 +8,7 @@ from capture2mesh.stages.extract import ExtractStage
 from capture2mesh.stages.frames import FramesStage
 from capture2mesh.stages.normalize import NormalizeStage
 from capture2mesh.stages.poses import PosesStage
+from capture2mesh.stages.scale import ScaleStage
 from capture2mesh.stages.train import TrainStage
 
 PIPELINE = Pipeline(
@@ -17,6 +18,7 @@ PIPELINE = Pipeline(
         Step(FramesStage, {"target_frames": 60, "max_side": 960}),
         Step(PosesStage),
         Step(NormalizeStage),
+        Step(ScaleStage),
         Step(TrainStage),
         Step(ExtractStage, {"resolution": 256}),
         Step(CleanupStage, {"detail": "preview"}),

@@ -43,7 +43,7 @@ the bench's exports keep 96.9–100 %; the watch photos' clock, cut at a false g
 
 class CleanupStage(Stage):
     name = "cleanup"
-    version = "16"
+    version = "17"  # 17: small holes closed after decimation too
     summary = "Remove ground, floaters and background shell; repair; decimate to the detail budget."
     Params = CleanupParams
     inputs = ("extract", "normalize", "frames")
@@ -53,7 +53,7 @@ class CleanupStage(Stage):
     def run(self, ctx: StageContext, params: CleanupParams) -> dict[str, Any]:
         import trimesh
 
-        from capture2mesh.mesh.cleanup import DETAIL_BUDGETS, repair_and_decimate
+        from capture2mesh.mesh.cleanup import DETAIL_BUDGETS, SMALL_HOLE_EDGES, open_edges, repair_and_decimate
 
         raw = trimesh.load(ctx.input("extract", "raw.ply"), process=False)
         isolated, stats, ground = self._isolate(ctx, raw, params)
@@ -68,6 +68,10 @@ class CleanupStage(Stage):
         if len(mesh.faces) > 1.05 * budget:
             ctx.warn(f"decimation stopped at {len(mesh.faces)} faces, above the {params.detail} budget of {budget}")
         mesh.export(ctx.output("mesh.ply"))
+        still_open = open_edges(mesh)
+        if still_open:
+            ctx.warn(f"the mesh keeps {still_open} open edges (holes over {SMALL_HOLE_EDGES} edges are not closed): "
+                     "it is not watertight, which 3D printing and some viewers need")
         noise = self._noise(ctx, raw, mesh)
         support = self._sparse_support(ctx, raw, mesh)
         if support.get("sparse_points_on_raw_mesh", 0) >= MIN_SUPPORT_POINTS \
@@ -81,7 +85,7 @@ class CleanupStage(Stage):
                 "ground_faces_removed": stats.ground_faces_removed, "faces_removed": stats.faces_removed,
                 "cut_at_shell": stats.cut_at_shell, "bottom_loops_closed": stats.contact_loops,
                 "unseen_bottom_vertices_lowered": stats.hidden_vertices_lowered,
-                "open_edges": int(len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)))}
+                "open_edges": still_open}
 
     @staticmethod
     def _isolate(ctx: StageContext, raw, params: CleanupParams):

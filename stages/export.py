@@ -17,38 +17,50 @@ from capture2mesh.errors import StageFailed
 
 @dataclass(frozen=True)
 class ExportParams:
-    known_height_m: float = setting(0.0, "The object's real height in metres (0: use normalize.known_length, else unit = capture radius).",
-                                    minimum=0, maximum=1000)
+    height_m: float = setting(0.0, "The object's measured height in metres (0: not measured).", minimum=0, maximum=1000)
+    width_m: float = setting(0.0, "The long side of its footprint in metres (0: not measured).", minimum=0, maximum=1000)
+    depth_m: float = setting(0.0, "The short side of its footprint in metres (0: not measured).", minimum=0, maximum=1000)
+    default_size_m: float = setting(0.3, "Longest side in metres when neither a marker nor a measurement gives the "
+                                         "size: a table-top object's.", minimum=0.001, maximum=1000)
 
 
 class ExportStage(Stage):
     name = "export"
-    version = "2"
-    summary = "Write GLB, USDZ, PLY and OBJ: +Y up, standing on y = 0, metres when the size is known."
+    version = "3"  # 3: always metres (marker, measured or default size)
+    summary = "Write GLB, USDZ, PLY and OBJ: +Y up, standing on y = 0, in metres (marker, measured or default size)."
     Params = ExportParams
-    inputs = ("bake", "normalize")
+    inputs = ("bake", "scale")
     outputs = ("model.glb", "model.usdz", "model.ply", "model.obj")
-    key_figures = ("faces", "unit", "textured")
+    key_figures = ("faces", "size_from", "textured")
 
     def run(self, ctx: StageContext, params: ExportParams) -> dict[str, Any]:
-        from capture2mesh.mesh.export import load_baked, to_export_frame, vertex_coloured, write
+        from capture2mesh.mesh.export import (
+            load_baked,
+            to_export_frame,
+            vertex_coloured,
+            write,
+        )
+        from capture2mesh.mesh.size import real_size
         from capture2mesh.mesh.usdz import validation_errors, write_usdz
 
         mesh, colours = load_baked(ctx.input("bake", "mesh.npz"), ctx.input("bake", "texture/albedo.png"))
-        normalization = json.loads(ctx.input("normalize", "normalization.json").read_text())
-        height_m = params.known_height_m or normalization.get("known_length_m") or 0.0
-        height_unit = float(mesh.extents[2])  # z is up in the unit sphere
-        metres_per_unit = height_m / height_unit if height_m and height_unit > 0 else None
+        marker = json.loads(ctx.input("scale", "scale.json").read_text()).get("metres_per_unit")
+        size = real_size(mesh.vertices, marker, {"height": params.height_m, "width": params.width_m,
+                                                 "depth": params.depth_m}, params.default_size_m)
+        if size.note:
+            ctx.warn(size.note[0].upper() + size.note[1:] + ".")
+        metres_per_unit = size.metres_per_unit
         exported = to_export_frame(mesh, metres_per_unit)
         write(exported, ctx.output("model.glb"))
-        write_usdz(exported, ctx.output("model.usdz"), metres_per_unit)
+        write_usdz(exported, ctx.output("model.usdz"))  # in metres
         errors = validation_errors(ctx.output("model.usdz"))
         if errors:
             raise StageFailed(f"The USDZ does not validate: {'; '.join(errors)}.", "This is a bug; please report it.")
         plain = vertex_coloured(exported, colours)
         for name in ("model.ply", "model.obj"):
             write(plain, ctx.output(name))
-        return {"faces": int(len(exported.faces)), "unit": "metres" if metres_per_unit else "capture radius",
+        return {"faces": int(len(exported.faces)), "unit": "metres", "size_from": size.source,
+                "size_known": size.known, "size_note": size.note, "metres_per_unit": round(metres_per_unit, 6),
                 "textured": exported.visual.kind == "texture", "usdz_validation_errors": 0,
                 "extents": [round(float(v), 4) for v in exported.extents]}
 
@@ -62,7 +74,9 @@ class ExportStage(Stage):
         pictures = "".join(image(png(normal), alt="normals", caption="normals") +
                            image(png(colour), alt="colour", caption="colour") for normal, colour in render_views(mesh))
         unit = "m" if figures.get("unit") == "metres" else "capture radii"
+        source = {"marker": "from the marker", "default": "a default: size unknown"}.get(
+            figures.get("size_from"), f"from the measured {figures.get('size_from')}")
         rows = [("faces", len(mesh.faces)), ("vertices", len(mesh.vertices)), ("components", components),
                 ("watertight", mesh.is_watertight), ("textured", figures.get("textured")),
-                ("size (x, y up, z)", " × ".join(f"{v:.3f}" for v in mesh.extents) + f" {unit}")]
+                ("size (x, y up, z)", " × ".join(f"{v:.3f}" for v in mesh.extents) + f" {unit}, {source}")]
         return [Section("Result", f'<div class="grid">{pictures}</div>' + table(rows, ("mesh", "value")))]

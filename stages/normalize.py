@@ -25,13 +25,11 @@ class NormalizeParams:
                                       minimum=0.05, maximum=10)
     min_track_length: int = setting(3, "Sparse points seen in fewer images are ignored.", minimum=2, maximum=1000)
     use_given_sphere: bool = setting(True, "Keep the normalization a NeuS/DTU capture ships (its scale_mat) instead of computing one.")
-    known_length: float = setting(0.0, "Optional: the object's real height in metres, stored for the export (0 = unknown).",
-                                  minimum=0, maximum=1000)
 
 
 class NormalizeStage(Stage):
     name = "normalize"
-    version = "8"  # 6: camera coverage; 7: no support with points or cameras under it; 8: upright up
+    version = "9"  # 6: camera coverage; 7: no support with points or cameras under it; 8: upright up; 9: no size
     summary = "Centre, orient (z up) and scale the capture so the object fills the unit sphere."
     Params = NormalizeParams
     inputs = ("poses",)
@@ -93,8 +91,7 @@ class NormalizeStage(Stage):
         record = {
             "world_to_unit": world_to_unit.tolist(), "up_world": norm.up.tolist(), "up_unit": [0, 0, 1],
             "centre_world": norm.centre.tolist(), "radius_world": norm.radius, "up_from": norm.up_from,
-            "ground_height_unit": norm.ground_height, "known_length_m": params.known_length or None,
-            "unit": "metres" if params.known_length else "capture radius",
+            "ground_height_unit": norm.ground_height, "unit": "capture radius",
         }
         ctx.output("normalization.json").write_text(json.dumps(record, indent=2))
         inside = np.linalg.norm(unit_points, axis=1) < 1

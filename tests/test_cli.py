@@ -52,6 +52,11 @@ def test_console_script_is_installed():
     (["status", "--work", "{tmp}/nowhere"], "not a capture2mesh work directory"),
     (["stage", "frames", "--work", "{tmp}/nowhere"], "not a capture2mesh work directory"),
     (["example", "{tmp}/capture", "--mesh", "{video}", "--mesh-up", "x"], "Use --mesh-up y or --mesh-up z"),
+    (["example", "{tmp}/capture", "--marker-size", "0.3", "--marker-pattern", "qr"], "Unknown marker pattern 'qr'"),
+    (["run", "{video}", "--height", "-0.2"], "Input should be greater than or equal to 0"),
+    (["marker", "{tmp}/sheet.pdf", "--size", "0.3"], "Input should be less than or equal to 0.18"),
+    (["marker", "{tmp}/sheet.png"], "is not a .pdf file"),
+    (["marker", "{tmp}/sheet.pdf", "--pattern", "aruco4x4", "--id", "50"], "has ids 0 to 49, not 50"),
 ])
 def test_bad_usage_exits_2_with_a_clear_message(tiny_example, tmp_path, args, message):
     args = [a.format(video=tiny_example / "video.mp4", tmp=tmp_path) for a in args]
@@ -59,6 +64,13 @@ def test_bad_usage_exits_2_with_a_clear_message(tiny_example, tmp_path, args, me
     assert result.exit_code == 2, result.output
     assert message in " ".join(result.output.split())
     assert "Traceback" not in result.output
+
+
+def test_marker_writes_a_sheet_and_says_the_flag_to_run_with(tmp_path):
+    result = runner.invoke(app, ["marker", str(tmp_path / "sheet.pdf"), "--size", "0.12", "--pattern", "aruco6x6"])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "sheet.pdf").read_bytes().startswith(b"%PDF") and "--marker-size 0.12" in result.output
+    assert not list(tmp_path.glob(".*partial"))
 
 
 def test_run_status_json_and_stage_rerun(tiny_example, tmp_path):
@@ -70,7 +82,7 @@ def test_run_status_json_and_stage_rerun(tiny_example, tmp_path):
     assert set(data) == {"workdir", "preset", "source", "stages", "report"}
     assert data["report"] and Path(data["report"]).is_file()  # written even by a run that stops early
     assert [row["stage"] for row in data["stages"]] == [
-        "frames", "poses", "normalize", "train", "extract", "cleanup", "bake", "export"]
+        "frames", "poses", "normalize", "scale", "train", "extract", "cleanup", "bake", "export"]
     assert {row["state"] for row in data["stages"][1:]} == {"NOT_RUN"}
     row = data["stages"][0]
     assert {"stage", "version", "key", "state", "duration_s", "folder", "figures"} <= set(row)

@@ -73,9 +73,11 @@ def test_example_capture_becomes_a_glb(default_example, tmp_path):
     result = runner.invoke(app, ["run", str(default_example / "video.mp4"), "--work", str(tmp_path / "work"),
                                  "--out", str(out), "--formats", "glb,usdz", "--set", "train.steps=200"])
     assert result.exit_code == 0, result.output
+    assert "Size unknown: exported with its longest side 0.30 m" in " ".join(result.output.split())
     scene = trimesh.load(out)
     mesh = next(iter(scene.geometry.values()))
     assert 1000 < len(mesh.faces) <= 25_000 * 1.05  # the preview detail budget
+    assert max(mesh.extents) == pytest.approx(0.3, rel=1e-3)  # the default size, in metres
     assert abs(mesh.bounds[0][1]) < 1e-6  # +Y up, standing on y = 0
     assert mesh.visual.kind == "texture"
     albedo = np.asarray(mesh.visual.material.baseColorTexture.convert("RGB"))
@@ -95,6 +97,28 @@ def test_example_capture_becomes_a_glb(default_example, tmp_path):
     loaded, total = images_loaded(report, "example-report.png")
     assert loaded == total >= 11  # frames, cameras, curves, 4 × (normals, colour)
     assert (ARTIFACTS / "example-report.png").stat().st_size > 50_000
+
+
+def test_the_example_with_a_marker_exports_closed_at_its_true_height(tmp_path):
+    """A 0.4 m marker on the ground: the export is in metres, the object as tall as its ground truth."""
+    example = tmp_path / "example"
+    made = runner.invoke(app, ["example", str(example), "--frames", "48", "--marker-size", "0.4",
+                               "--marker-pattern", "aruco6x6", "--marker-id", "5"])
+    assert made.exit_code == 0, made.output
+    out = tmp_path / "toy.glb"
+    result = runner.invoke(app, ["run", str(example / "video.mp4"), "--work", str(tmp_path / "work"), "--out",
+                                 str(out), "--marker-size", "0.4", "--set", "train.steps=800"])
+    assert result.exit_code == 0, result.output
+    status = json.loads(runner.invoke(app, ["status", "--work", str(tmp_path / "work"), "--json"]).output)
+    figures = {row["stage"]: row["figures"] for row in status["stages"]}
+    assert figures["scale"]["source"] == "marker" and figures["export"]["size_from"] == "marker"
+    marker = figures["scale"]["marker"]
+    assert (marker["pattern"], marker["id"]) == ("aruco6x6", 5) and len(marker["frames"]) >= 3
+    truth = np.asarray(json.loads((example / "scene.json").read_text())["object_bounds"])
+    mesh = trimesh.load(out, force="mesh")
+    assert mesh.extents[1] == pytest.approx(truth[1, 2] - truth[0, 2], rel=0.02)  # +Y up, metres
+    mesh.merge_vertices(merge_tex=True, merge_norm=True)  # the atlas splits vertices along its seams
+    assert mesh.is_watertight and figures["cleanup"]["open_edges"] == 0
 
 
 def _watch_video(tmp_path: Path, portrait_hevc: bool) -> Path:

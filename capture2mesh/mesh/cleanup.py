@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import trimesh
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from capture2mesh.capture.normalize import rotation_to_z
@@ -214,22 +216,48 @@ def foot_loops(mesh: trimesh.Trimesh, below: float, open_floor: tuple[np.ndarray
     open floor inside. Cutting the ground away leaves such a loop where the object met it; a hole
     higher up is not one. `open_floor` (xy centres and areas of the removed ground's upward-facing
     faces) is floor the cameras saw: a loop holding more than `max_open_share` of its area of it
-    rings a gap under the object (between legs, under a belly), not a foot, and is left open."""
+    rings a gap under the object (between legs, under a belly), not a foot, and is left open. A
+    rim that touches itself is judged by its convex outline."""
     from matplotlib.path import Path
+    from scipy.spatial import ConvexHull, QhullError
 
-    loops = []
+    loops, simple = [], {}
     for curve in mesh.outline().entities if len(mesh.faces) else []:
-        loop = np.asarray(curve.points)
-        if not curve.closed or len(loop) < 4 or (mesh.vertices[loop, 2] < below).mean() < low_share:
+        if curve.closed and len(curve.points) >= 4:
+            simple[frozenset(np.asarray(curve.points).tolist())] = np.asarray(curve.points)
+    for rim, _ in boundary_rims(mesh):
+        if len(rim) < 3 or (mesh.vertices[rim, 2] < below).mean() < low_share:
             continue
-        ring = mesh.vertices[loop, :2]
+        loop = simple.get(frozenset(rim.tolist()))
+        if loop is not None:
+            ring = mesh.vertices[loop, :2]
+        else:
+            try:
+                hull = ConvexHull(mesh.vertices[rim, :2])
+            except QhullError:
+                continue
+            ring = mesh.vertices[rim[np.append(hull.vertices, hull.vertices[0])], :2]
         area = 0.5 * abs(np.dot(ring[:-1, 0], ring[1:, 1]) - np.dot(ring[1:, 0], ring[:-1, 1]))
         if open_floor is not None and len(open_floor[0]):
             inside = Path(ring).contains_points(open_floor[0])
             if open_floor[1][inside].sum() > max_open_share * area:
                 continue
-        loops.append(np.unique(loop))
+        loops.append(rim)
     return loops
+
+
+def boundary_rims(mesh: trimesh.Trimesh) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each connected set of open edges: its vertices and its edges, directed as their one face runs."""
+    boundary = trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)
+    if len(boundary) == 0:
+        return []
+    directed = mesh.edges[boundary]
+    _, labels = connected_components(
+        coo_matrix((np.ones(len(directed)), (directed[:, 0], directed[:, 1])), shape=(len(mesh.vertices),) * 2),
+        directed=False)
+    edge_labels = labels[directed[:, 0]]
+    return [(np.unique(directed[edge_labels == label]), directed[edge_labels == label])
+            for label in np.unique(edge_labels)]
 
 
 def hidden_underside(mesh: trimesh.Trimesh, floor: float, camera_centres: np.ndarray, max_height: float = 0.12,
@@ -309,6 +337,45 @@ def transfer_colours(target: trimesh.Trimesh, source: trimesh.Trimesh) -> None:
     target.visual.vertex_colors = colours[nearest]
 
 
+def _cap_marked_loops(meshset, largest: int) -> None:
+    """Close every hole whose rim has a vertex marked in the quality array (q = 1: the foot's loops)."""
+    import pymeshlab
+
+    # Closing the small holes can leave edges with three faces, which the cap's filter refuses.
+    meshset.meshing_repair_non_manifold_edges()
+    meshset.compute_selection_by_condition_per_vertex(condselect="q > 0.5")
+    meshset.compute_selection_transfer_vertex_to_face(inclusive=False)
+    # The loops lie flat on the floor with the whole object above it: the cap cannot cut the
+    # object, and the self-intersection guard would leave slivers of a loop open.
+    try:
+        meshset.meshing_close_holes(maxholesize=largest, selected=True, selfintersection=False)
+    except pymeshlab.PyMeshLabException:
+        pass  # the foot stays open: fan_cap closes it
+
+
+def fan_cap(mesh: trimesh.Trimesh, marked: np.ndarray) -> trimesh.Trimesh:
+    """Close each hole with a marked vertex on its rim that pymeshlab left open (a rim that touches
+    itself, which its filter refuses) with a fan from the rim's centroid."""
+    vertices, faces = [mesh.vertices], [mesh.faces]
+    for rim, edges in boundary_rims(mesh):
+        if marked[rim].any():  # the cap's faces run against the rim's faces
+            faces.append(np.column_stack([edges[:, 1], edges[:, 0], np.full(len(edges), sum(map(len, vertices)))]))
+            vertices.append(mesh.vertices[rim].mean(axis=0, keepdims=True))
+    if len(vertices) == 1:
+        return mesh
+    return trimesh.Trimesh(np.vstack(vertices), np.vstack(faces), process=False)
+
+
+SMALL_HOLE_EDGES = 30
+"""Holes with up to this many boundary edges are closed before and after decimation: pinholes of the
+neural surface and of the collapses, never an opening the object has (those are far larger)."""
+
+
+def open_edges(mesh: trimesh.Trimesh) -> int:
+    """Edges with one face: 0 for a closed (watertight) surface."""
+    return len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1))
+
+
 def repair_and_decimate(mesh: trimesh.Trimesh, target_faces: int, smooth_steps: int = 0,
                         fill_vertices: np.ndarray | None = None) -> trimesh.Trimesh:
     """pymeshlab: duplicates, unreferenced vertices, non-manifold edges, small holes, and any hole
@@ -326,18 +393,9 @@ def repair_and_decimate(mesh: trimesh.Trimesh, target_faces: int, smooth_steps: 
     meshset.meshing_remove_duplicate_faces()
     meshset.meshing_remove_unreferenced_vertices()
     meshset.meshing_repair_non_manifold_edges()
-    meshset.meshing_close_holes(maxholesize=30)
+    meshset.meshing_close_holes(maxholesize=SMALL_HOLE_EDGES)
     if to_fill.any():  # the quality array travels with the vertices through the repairs above
-        # Closing the small holes can leave edges with three faces, which the cap's filter refuses.
-        meshset.meshing_repair_non_manifold_edges()
-        meshset.compute_selection_by_condition_per_vertex(condselect="q > 0.5")
-        meshset.compute_selection_transfer_vertex_to_face(inclusive=False)
-        # The loops lie flat on the floor with the whole object above it: the cap cannot cut the
-        # object, and the self-intersection guard would leave slivers of a loop open.
-        try:
-            meshset.meshing_close_holes(maxholesize=len(mesh.vertices), selected=True, selfintersection=False)
-        except pymeshlab.PyMeshLabException:
-            pass  # the foot stays open: the caller sees its open edges
+        _cap_marked_loops(meshset, len(mesh.vertices))
     meshset.set_selection_none()  # close_holes selects the faces it adds; decimation would then touch only those
     if smooth_steps:
         meshset.apply_coord_taubin_smoothing(stepsmoothnum=smooth_steps)
@@ -349,8 +407,16 @@ def repair_and_decimate(mesh: trimesh.Trimesh, target_faces: int, smooth_steps: 
         meshset.meshing_decimation_quadric_edge_collapse(
             targetfacenum=target_faces, preservenormal=True, preservetopology=preserve_topology,
             qualitythr=0.5)
+    # Decimation leaves the odd edge with one face (a collapse it would not make manifold) and can reopen a
+    # cap's rim: close those holes again.
+    meshset.meshing_repair_non_manifold_edges()
+    meshset.meshing_close_holes(maxholesize=SMALL_HOLE_EDGES)
+    if to_fill.any():
+        _cap_marked_loops(meshset, len(mesh.vertices))
     current = meshset.current_mesh()
     result = trimesh.Trimesh(current.vertex_matrix(), current.face_matrix(), process=False)
+    if to_fill.any():
+        result = fan_cap(result, current.vertex_scalar_array() > 0.5)
     if mesh.visual.kind == "vertex":
         transfer_colours(result, mesh)
     return result

@@ -38,8 +38,9 @@ def _define_material(stage, texture_name: str | None):
     return material
 
 
-def write_usdz(mesh: trimesh.Trimesh, path: Path, metres_per_unit: float | None) -> None:
-    """`mesh` is y-up; textured (TextureVisuals with per-vertex UVs) or with vertex colours."""
+def write_usdz(mesh: trimesh.Trimesh, path: Path, metres_per_unit: float = 1.0) -> None:
+    """`mesh` is y-up, its coordinates in units of `metres_per_unit`; textured (TextureVisuals with
+    per-vertex UVs) or with vertex colours."""
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, UsdUtils, Vt
 
     textured = mesh.visual.kind == "texture" and getattr(mesh.visual.material, "baseColorTexture", None) is not None
@@ -47,7 +48,7 @@ def write_usdz(mesh: trimesh.Trimesh, path: Path, metres_per_unit: float | None)
         layer_path = Path(scratch) / "model.usdc"
         stage = Usd.Stage.CreateNew(str(layer_path))
         UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-        UsdGeom.SetStageMetersPerUnit(stage, metres_per_unit or 1.0)
+        UsdGeom.SetStageMetersPerUnit(stage, metres_per_unit)
         root = UsdGeom.Xform.Define(stage, "/Model")
         stage.SetDefaultPrim(root.GetPrim())
         usd_mesh = UsdGeom.Mesh.Define(stage, "/Model/Mesh")

@@ -37,6 +37,10 @@ class ExampleSpec:
     """A textured mesh to render instead of the procedural object (scaled to 1 unit high)."""
     mesh_up: str = "y"
     """The mesh file's up axis: "y" or "z"."""
+    marker_size: float = 0.0
+    """Side of a printed marker on the ground beside the object, in scene units (0: none)."""
+    marker_pattern: str = "aruco4x4"
+    marker_id: int = 0
 
 
 def orbit_cameras(spec: ExampleSpec, target_height: float, rng: np.random.Generator) -> np.ndarray:
@@ -160,7 +164,14 @@ def render_example(out: Path, spec: ExampleSpec,
         object_mesh, object_colour = load_user_mesh(Path(spec.mesh), up=spec.mesh_up)
     else:
         object_mesh, object_colour = procedural_object_mesh(), None
-    parts = build_scene(rng, object_mesh, object_colour)
+    marker = None
+    if spec.marker_size > 0:
+        from capture2mesh.capture.marker import marker_image
+
+        reach = float(np.abs(object_mesh.bounds[:, :2]).max())  # beside the object, inside the orbit
+        centre = (reach + 0.1 + spec.marker_size / 2, 0.0)
+        marker = (marker_image(spec.marker_pattern, spec.marker_id, 240), centre, spec.marker_size)
+    parts = build_scene(rng, object_mesh, object_colour, marker)
     target_height = 0.55 * float(object_mesh.bounds[1][2])
     cameras = orbit_cameras(spec, target_height, rng)
     K = intrinsics(spec)
@@ -192,5 +203,8 @@ def render_example(out: Path, spec: ExampleSpec,
     summary = {"spec": asdict(spec), "world_up": [0, 0, 1],
                "object_bounds": object_mesh.bounds.tolist(),
                "object_faces": int(len(object_mesh.faces))}
+    if marker is not None:
+        summary["marker"] = {"pattern": spec.marker_pattern, "id": spec.marker_id, "side": spec.marker_size,
+                             "centre": list(marker[1])}
     (out / "scene.json").write_text(json.dumps(summary, indent=2))
     return summary

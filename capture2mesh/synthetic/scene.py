@@ -119,6 +119,28 @@ class UvTexture:
         return top * (1 - fv) + bottom * fv
 
 
+class MarkerOnGround:
+    """A printed square marker lying flat on the ground (centre (x, y), side in scene units, a white
+    margin of one marker cell around it), over another colour function elsewhere."""
+
+    def __init__(self, image: np.ndarray, centre: tuple[float, float], side: float, elsewhere: ColourFn):
+        self.cells = image.astype(np.float64) / 255.0  # row 0 at the marker's +y edge, as seen from above
+        self.centre, self.side, self.elsewhere = np.asarray(centre, np.float64), side, elsewhere
+        self.margin = side / 6  # a 4×4 pattern is 6 cells with its border: one more cell of white
+
+    def __call__(self, points: np.ndarray, faces: np.ndarray | None = None) -> np.ndarray:
+        colour = self.elsewhere(points, faces)
+        local = points[:, :2] - self.centre + self.side / 2  # 0 … side over the black square
+        paper = np.all((local >= -self.margin) & (local <= self.side + self.margin), axis=1)
+        square = paper & np.all((local >= 0) & (local < self.side), axis=1)
+        colour[paper] = 0.85
+        n = len(self.cells)
+        rows = np.clip(((self.side - local[square, 1]) / self.side * n).astype(int), 0, n - 1)
+        columns = np.clip((local[square, 0] / self.side * n).astype(int), 0, n - 1)
+        colour[square] = 0.02 + 0.83 * self.cells[rows, columns][:, None]
+        return colour
+
+
 MESH_UP_AXES = ("y", "z")
 """The up axes a mesh file may have: y (glTF, OBJ from most tools) or z (many scans)."""
 
@@ -140,9 +162,10 @@ def load_user_mesh(path: Path, height: float = 1.0, up: str = "y") -> tuple[trim
     return mesh, (UvTexture(mesh) if has_texture else None)
 
 
-def build_scene(rng: np.random.Generator, object_mesh: trimesh.Trimesh,
-                object_colour: ColourFn | None) -> list[ScenePart]:
-    """Object + ground square + backdrop sphere, each with its colour function."""
+def build_scene(rng: np.random.Generator, object_mesh: trimesh.Trimesh, object_colour: ColourFn | None,
+                marker: tuple[np.ndarray, tuple[float, float], float] | None = None) -> list[ScenePart]:
+    """Object + ground square (with a marker: its image, centre and side) + backdrop sphere, each
+    with its colour function."""
     object_palette = [[0.75, 0.15, 0.10], [0.95, 0.80, 0.20], [0.10, 0.35, 0.70], [0.05, 0.05, 0.05]]
     ground_palette = [[0.45, 0.35, 0.25], [0.75, 0.70, 0.60], [0.20, 0.40, 0.20], [0.90, 0.90, 0.85]]
     backdrop_palette = [[0.30, 0.45, 0.60], [0.80, 0.75, 0.65], [0.55, 0.25, 0.35], [0.95, 0.95, 0.95]]
@@ -153,8 +176,11 @@ def build_scene(rng: np.random.Generator, object_mesh: trimesh.Trimesh,
         faces=[[0, 1, 2], [0, 2, 3]], process=False)
     backdrop = trimesh.creation.icosphere(subdivisions=4, radius=7.0)
     backdrop.invert()
+    ground_colour: ColourFn = NoiseTexture(rng, ground_palette, scale=30.0)
+    if marker is not None:
+        ground_colour = MarkerOnGround(*marker, elsewhere=ground_colour)
     return [
         ScenePart("object", object_mesh, colour),
-        ScenePart("ground", ground, NoiseTexture(rng, ground_palette, scale=30.0)),
+        ScenePart("ground", ground, ground_colour),
         ScenePart("backdrop", backdrop, NoiseTexture(rng, backdrop_palette, scale=5.0), shaded=False),
     ]

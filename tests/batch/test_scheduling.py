@@ -63,7 +63,7 @@ def test_segments_split_around_the_gpu_stage_only_when_there_are_gpus():
         tuple(item.name for item in configured)]
     split = plan_segments(configured, split_gpu_stages=True)
     assert [(s.stages, s.gpu) for s in split] == [
-        (("frames", "poses", "normalize"), False), (("train",), True),
+        (("frames", "poses", "normalize", "scale"), False), (("train",), True),
         (("extract", "cleanup", "bake", "export"), False)]
 
 

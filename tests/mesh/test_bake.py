@@ -78,13 +78,13 @@ def _bake_then_export(tmp_path, monkeypatch=None):
     cleanup = tmp_path / "cleanup"
     cleanup.mkdir()
     coloured_sphere().export(cleanup / "mesh.ply")
-    normalize = tmp_path / "normalize"
-    normalize.mkdir()
-    (normalize / "normalization.json").write_text(json.dumps({"known_length_m": 0.5}))
+    scale = tmp_path / "scale"
+    scale.mkdir()
+    (scale / "scale.json").write_text(json.dumps({"source": "none", "metres_per_unit": None}))
     bake_context = _context("bake", tmp_path / "bake", {"cleanup": cleanup})
     bake_figures = BakeStage().run(bake_context, BakeParams(texture_size=256, colour_source="vertex"))
-    export_context = _context("export", tmp_path / "export", {"bake": tmp_path / "bake", "normalize": normalize})
-    export_figures = ExportStage().run(export_context, ExportParams())
+    export_context = _context("export", tmp_path / "export", {"bake": tmp_path / "bake", "scale": scale})
+    export_figures = ExportStage().run(export_context, ExportParams(height_m=0.5))
     return bake_context, bake_figures, export_figures
 
 
@@ -93,7 +93,7 @@ def test_bake_and_export_write_a_textured_glb_and_a_valid_usdz(tmp_path):
     assert bake_figures["textured"] and export_figures["textured"]
     glb = trimesh.load(tmp_path / "export" / "model.glb", force="mesh")
     assert glb.visual.kind == "texture" and glb.visual.material.baseColorTexture.size == (256, 256)
-    np.testing.assert_allclose(glb.extents[1], 0.5, rtol=1e-3)  # +Y up, metres from the known length
+    np.testing.assert_allclose(glb.extents[1], 0.5, rtol=1e-3)  # +Y up, metres from the measured height
     with zipfile.ZipFile(tmp_path / "export" / "model.usdz") as package:
         names = package.namelist()
         assert names[0].endswith(".usdc") and any(name.endswith("albedo.png") for name in names)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from capture2mesh.mesh.cleanup import DETAIL_BUDGETS, isolate_object, find_floor, repair_and_decimate
+from capture2mesh.mesh.cleanup import DETAIL_BUDGETS, find_floor, isolate_object, open_edges, repair_and_decimate
 from capture2mesh.mesh.export import srgb_to_linear, to_export_frame, write
 from tests.helpers import glb_vertex_colours
 
@@ -182,10 +182,7 @@ def test_a_mesh_with_small_holes_is_still_decimated_to_the_budget():
     mesh.update_faces(np.setdiff1d(np.arange(len(mesh.faces)), [10, 500, 9000]))  # three small holes
     result = repair_and_decimate(mesh, DETAIL_BUDGETS["preview"])
     assert abs(len(result.faces) - DETAIL_BUDGETS["preview"]) <= 0.05 * DETAIL_BUDGETS["preview"]
-
-
-def _open_edges(mesh: trimesh.Trimesh) -> int:
-    return len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1))
+    assert open_edges(result) == 0 and result.is_watertight
 
 
 def test_the_foot_left_open_by_the_ground_cut_is_capped_on_the_floor():
@@ -194,7 +191,7 @@ def test_the_foot_left_open_by_the_ground_cut_is_capped_on_the_floor():
     outside = np.linalg.norm(ground.triangles_center[:, :2], axis=1) > 0.4  # inside the body is solid
     ground.update_faces(outside)
     kept, stats = isolate_object(trimesh.util.concatenate([ground, body]), ground_height=-0.31)
-    assert stats.contact_loops == 1 and _open_edges(kept) > 0
+    assert stats.contact_loops == 1 and open_edges(kept) > 0
     assert np.allclose(kept.vertices[stats.contact_vertices, 2], kept.vertices[:, 2].min())  # lowered onto the floor
     assert abs(kept.vertices[:, 2].min() - (-0.3)) < 0.01
     closed = repair_and_decimate(kept, 10_000, fill_vertices=stats.contact_vertices)
@@ -207,9 +204,10 @@ def test_the_foot_left_open_by_the_ground_cut_is_capped_on_the_floor():
     assert not open_foot.is_watertight
 
 
-def test_a_foot_pymeshlab_cannot_cap_is_left_open_not_a_failed_stage(monkeypatch):
+def test_a_foot_pymeshlab_cannot_cap_is_capped_by_a_fan_not_a_failed_stage(monkeypatch):
     """A trained bunny's foot loops once met pymeshlab's "not 2-manifold edges" refusal after
-    the small holes were closed; the cleanup must then go on with the foot open."""
+    the small holes were closed (and a rim that touches itself always does); the foot is then
+    closed by a fan from its centre."""
     import pymeshlab
 
     body = trimesh.creation.icosphere(subdivisions=4, radius=0.4)
@@ -225,7 +223,8 @@ def test_a_foot_pymeshlab_cannot_cap_is_left_open_not_a_failed_stage(monkeypatch
 
     monkeypatch.setattr(pymeshlab.MeshSet, "meshing_close_holes", refusing_the_cap)
     result = repair_and_decimate(kept, 10_000, fill_vertices=stats.contact_vertices)
-    assert len(result.faces) > 0.9 * len(kept.faces) and _open_edges(result) > 0
+    assert len(result.faces) > 0.9 * len(kept.faces) and open_edges(result) == 0 and result.is_watertight
+    assert result.vertices[:, 2].min() == pytest.approx(-0.3, abs=0.02)  # the fan lies on the floor
 
 
 def test_a_wall_round_open_floor_is_not_capped_over_the_floor_the_cameras_saw():
