@@ -48,7 +48,7 @@ class BakeStage(Stage):
             ctx.warn(f"decimating {len(mesh.faces)} → {params.max_atlas_faces} faces for the UV atlas")
             mesh = repair_and_decimate(mesh, params.max_atlas_faces)
         colours = np.asarray(mesh.visual.vertex_colors)[:, :3]
-        (ctx.output("texture/x").parent).mkdir(exist_ok=True)
+        ctx.output_dir("texture")
         started = time.perf_counter()
         try:
             atlas = uv_atlas(mesh.vertices, mesh.faces, timeout_s=params.atlas_timeout_s)

@@ -26,7 +26,7 @@ class ExportParams:
 
 class ExportStage(Stage):
     name = "export"
-    version = "3"  # 3: always metres (marker, measured or default size)
+    version = "3"  # 3: always metres (marker, measured or default size); GLB buffer-view targets, OBJ normals
     summary = "Write GLB, USDZ, PLY and OBJ: +Y up, standing on y = 0, in metres (marker, measured or default size)."
     Params = ExportParams
     inputs = ("bake", "scale")

@@ -63,7 +63,7 @@ class FramesStage(Stage):
         assert source is not None
         if params.threads:
             cv2.setNumThreads(params.threads)
-        ctx.output("masks/x").parent.mkdir(exist_ok=True)  # filled only by captures that ship masks
+        ctx.output_dir("masks")  # filled only by captures that ship masks
         kind = importers.source_kind(source)
         if kind in ("transforms", "neus"):
             return self._import_posed(ctx, params, importers.read_posed(source))
@@ -112,7 +112,7 @@ class FramesStage(Stage):
                 "Record a longer, slower orbit around the object in good light (10–30 s), "
                 "or add more images.",
             )
-        images = ctx.output("images/x").parent
+        images = ctx.output_dir("images")
         for c in kept:
             cv2.imwrite(str(images / f"{c.stem}.png"), c.image)
         cv2.imwrite(str(ctx.output("contact_sheet.jpg")), capture.contact_sheet([c.image for c in kept]),

@@ -29,7 +29,7 @@ class NormalizeParams:
 
 class NormalizeStage(Stage):
     name = "normalize"
-    version = "9"  # 6: camera coverage; 7: no support with points or cameras under it; 8: upright up; 9: no size
+    version = "10"  # 6: camera coverage; 7: no support with points or cameras under it; 8: upright up; 9: no size; 10: shared K on top
     summary = "Centre, orient (z up) and scale the capture so the object fills the unit sphere."
     Params = NormalizeParams
     inputs = ("poses",)
@@ -78,7 +78,11 @@ class NormalizeStage(Stage):
                            "cy": K[1, 2], "transform_matrix": (camera_to_unit @ OPENCV_TO_OPENGL).tolist()})
         np.savez(ctx.output("cameras_sphere.npz"), **arrays)
         camera = poses["camera"]
-        transforms = {"camera_model": "PINHOLE", "w": camera["width"], "h": camera["height"], "frames": frames}
+        transforms = {"camera_model": "PINHOLE", "w": camera["width"], "h": camera["height"]}
+        if all(np.allclose(K, intrinsics[0]) for K in intrinsics):  # loaders such as torch-ngp's read only these
+            K = intrinsics[0]
+            transforms.update(fl_x=K[0, 0], fl_y=K[1, 1], cx=K[0, 2], cy=K[1, 2])
+        transforms["frames"] = frames
         ctx.output("transforms.json").write_text(json.dumps(transforms, indent=2))
         shutil.copytree(ctx.input("poses", "images"), ctx.out / "images")
         unit_points = points @ world_to_unit[:3, :3].T + world_to_unit[:3, 3]

@@ -45,7 +45,7 @@ class PosesParams:
 
 class PosesStage(Stage):
     name = "poses"
-    version = "4"
+    version = "5"  # 5: the model in sparse/0/
     summary = "Estimate camera poses with COLMAP; keep the largest model; undistort."
     Params = PosesParams
     inputs = ("frames",)
@@ -85,7 +85,7 @@ class PosesStage(Stage):
             ctx.warn(f"only {len(result.registered)} of {len(names)} frames were posed ({ratio:.0%}); "
                      f"unposed frames are dropped. {advice}")
         undistorted = sfm.undistort(result.reconstruction, images, ctx.out, scratch)
-        sparse = ctx.output("sparse/x").parent
+        sparse = ctx.output_dir("sparse/0")  # COLMAP's layout: 3DGS and nerfstudio read it
         undistorted.write_binary(sparse)
         camera = next(iter(undistorted.cameras.values()))
         poses = {
@@ -132,7 +132,7 @@ class PosesStage(Stage):
                 params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]]))
             image = pycolmap.Image(name=frame["file"].split("/", 1)[1], camera_id=index, image_id=index)
             reconstruction.add_image_with_trivial_frame(image, pycolmap.Rigid3d(np.asarray(frame["cam_from_world"])))
-        reconstruction.write_binary(ctx.output("sparse/x").parent)
+        reconstruction.write_binary(ctx.output_dir("sparse/0"))
         shutil.copytree(ctx.input("frames", "images"), ctx.out / "images")
         poses = {"camera": {"model": "PINHOLE", "width": width, "height": height, "K": frames["frames"][0]["K"]},
                  "frames": [{k: f[k] for k in ("file", "K", "cam_from_world")} for f in frames["frames"]],

@@ -254,7 +254,7 @@ class TrainStage(Stage):
         if previews.is_dir():
             shutil.copytree(previews, ctx.output("previews"))
         else:
-            ctx.output("previews/x").parent.mkdir(exist_ok=True)
+            ctx.output_dir("previews")
         return {"device": device.type, "backend": backend, "color_precision": config.model.color_precision, "steps": result.steps, "seconds": result.seconds,
                 "samples_per_second": result.samples_per_second, "psnr_holdout": result.psnr_holdout,
                 "holdout_views": result.holdout_views, "inv_s": round(result.inv_s, 2),

@@ -7,6 +7,7 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+import pycolmap
 import pytest
 import trimesh
 from typer.testing import CliRunner
@@ -40,6 +41,10 @@ def test_example_capture_is_posed_exactly_repeatably_and_normalized_around_the_o
     poses = stages["poses"]["figures"]
     assert poses["registered"] == poses["total"] == stages["frames"]["figures"]["kept"] >= 55
 
+    model = pycolmap.Reconstruction(Path(stages["poses"]["folder"]) / "sparse" / "0")  # where 3DGS looks
+    assert model.num_reg_images() == poses["registered"]
+    transforms = json.loads((Path(stages["normalize"]["folder"]) / "transforms.json").read_text())
+    assert transforms["fl_x"] == transforms["frames"][0]["fl_x"]  # shared intrinsics on top too (one camera)
     errors = pose_errors(default_example / "transforms.json",
                          Path(stages["normalize"]["folder"]) / "transforms.json")
     assert errors["frames"] == poses["registered"]

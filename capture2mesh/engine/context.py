@@ -134,6 +134,12 @@ class StageContext:
         path.parent.mkdir(parents=True, exist_ok=True)
         return path
 
+    def output_dir(self, relative: str) -> Path:
+        """A folder under the stage's output folder, created with its parents."""
+        path = self.out / relative
+        path.mkdir(parents=True, exist_ok=True)
+        return path
+
     def warn(self, message: str) -> None:
         """A warning for the user: logged, shown, and kept in the manifest."""
         self.warnings.append(message)

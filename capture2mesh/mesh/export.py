@@ -58,10 +58,14 @@ def to_export_frame(mesh: trimesh.Trimesh, metres_per_unit: float | None) -> tri
 
 
 def write(mesh: trimesh.Trimesh, path: Path) -> None:
-    """Write by suffix. GLB: smooth normals; COLOR_0 linear (glTF's rule), from sRGB vertex colours."""
+    """Write by suffix. GLB: unit smooth normals, COLOR_0 linear (glTF's rule) from sRGB vertex colours,
+    buffer-view targets set; OBJ: with vertex normals."""
     suffix = path.suffix.lower()
     if suffix not in FORMATS:
         raise ValueError(f"unsupported format {suffix}")
+    if suffix == ".obj":
+        mesh.export(path, include_normals=True)
+        return
     if suffix != ".glb":
         mesh.export(path)
         return
@@ -71,22 +75,45 @@ def write(mesh: trimesh.Trimesh, path: Path) -> None:
         linear = np.round(srgb_to_linear(srgb) * 255).astype(np.uint8)
         alpha = np.full((len(linear), 1), 255, np.uint8)
         glb.visual = trimesh.visual.ColorVisuals(glb, vertex_colors=np.hstack([linear, alpha]))
+    glb.vertex_normals = unit_normals(mesh)
     data = trimesh.exchange.gltf.export_glb(trimesh.Scene(glb), include_normals=True)
-    path.write_bytes(_with_white_material(data) if mesh.visual.kind == "vertex" else data)
+    path.write_bytes(_finished(data, white_material=mesh.visual.kind == "vertex"))
 
 
-def _with_white_material(glb: bytes) -> bytes:
-    """Give material-less primitives a white, rough PBR material. glTF multiplies COLOR_0 by the
-    base colour, but clients such as Blender only wire vertex colours into a material that exists."""
+def unit_normals(mesh: trimesh.Trimesh) -> np.ndarray:
+    """Vertex normals of unit length: a vertex of zero-area faces only takes its neighbours' mean (glTF
+    requires unit normals)."""
+    normals = np.array(mesh.vertex_normals, dtype=np.float64)
+    for vertex in np.flatnonzero(np.linalg.norm(normals, axis=1) < 0.5):
+        around = normals[mesh.vertex_neighbors[vertex]].sum(axis=0)
+        length = np.linalg.norm(around)
+        normals[vertex] = around / length if length > 1e-9 else (0.0, 1.0, 0.0)
+    return normals
+
+
+ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
+
+
+def _finished(glb: bytes, white_material: bool) -> bytes:
+    """Set each buffer view's target (vertex data or indices), and with `white_material` give
+    material-less primitives a white, rough PBR material: glTF multiplies COLOR_0 by the base
+    colour, but clients such as Blender only wire vertex colours into a material that exists."""
     json_length = struct.unpack_from("<I", glb, 12)[0]
     document = json.loads(glb[20:20 + json_length])
     rest = glb[20 + json_length:]  # the binary chunk, untouched
-    materials = document.setdefault("materials", [])
-    materials.append({"name": "vertex_colours", "pbrMetallicRoughness": {
-        "baseColorFactor": [1.0, 1.0, 1.0, 1.0], "metallicFactor": 0.0, "roughnessFactor": 0.8}})
+    views, accessors = document.get("bufferViews", []), document.get("accessors", [])
+    if white_material:
+        materials = document.setdefault("materials", [])
+        materials.append({"name": "vertex_colours", "pbrMetallicRoughness": {
+            "baseColorFactor": [1.0, 1.0, 1.0, 1.0], "metallicFactor": 0.0, "roughnessFactor": 0.8}})
     for mesh in document.get("meshes", []):
         for primitive in mesh["primitives"]:
-            primitive.setdefault("material", len(materials) - 1)
+            if white_material:
+                primitive.setdefault("material", len(document["materials"]) - 1)
+            for accessor in primitive.get("attributes", {}).values():
+                views[accessors[accessor]["bufferView"]]["target"] = ARRAY_BUFFER
+            if "indices" in primitive:
+                views[accessors[primitive["indices"]]["bufferView"]]["target"] = ELEMENT_ARRAY_BUFFER
     encoded = json.dumps(document, separators=(",", ":")).encode()
     encoded += b" " * (-len(encoded) % 4)  # chunks are 4-byte aligned, JSON padded with spaces
     chunk = struct.pack("<II", len(encoded), 0x4E4F534A) + encoded

@@ -5,7 +5,7 @@ import pytest
 import trimesh
 
 from capture2mesh.mesh.cleanup import DETAIL_BUDGETS, find_floor, isolate_object, open_edges, repair_and_decimate
-from capture2mesh.mesh.export import srgb_to_linear, to_export_frame, write
+from capture2mesh.mesh.export import srgb_to_linear, to_export_frame, unit_normals, write
 from tests.helpers import glb_vertex_colours
 
 
@@ -305,3 +305,15 @@ def test_the_unseen_bottom_goes_onto_a_tilted_table_found_on_the_mesh():
     assert stats.hidden_vertices_lowered > 0
     # On the floor that isolate_object finds on the mesh's table, to its 0.004-high bins.
     assert np.abs(kept.vertices[underside] @ plane.normal - plane.height).max() < 0.01
+
+
+def test_every_glb_normal_has_unit_length_even_on_a_zero_area_face(tmp_path):
+    box = trimesh.creation.box()
+    a, b = box.edges_unique[0]
+    middle = len(box.vertices)  # on the edge a–b: the face (a, b, middle) has no area, its vertex no normal
+    mesh = trimesh.Trimesh(np.vstack([box.vertices, (box.vertices[a] + box.vertices[b]) / 2]),
+                           np.vstack([box.faces, [[a, b, middle]]]), process=False)
+    assert np.linalg.norm(mesh.vertex_normals[middle]) < 0.5
+    assert np.allclose(np.linalg.norm(unit_normals(mesh), axis=1), 1.0)
+    write(mesh, tmp_path / "model.obj")
+    assert (tmp_path / "model.obj").read_text().count("\nvn ") == len(mesh.vertices)  # OBJ with its normals
