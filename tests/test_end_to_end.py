@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 
 from capture2mesh.capture.alignment import pose_errors
 from capture2mesh.cli import app
+from capture2mesh.mesh.size import dimensions
 from capture2mesh.mesh.usdz import validation_errors
 from tests.clients.browser import ARTIFACTS, CHROMIUM, images_loaded
 from tests.conftest import requires_shared
@@ -82,7 +83,8 @@ def test_example_capture_becomes_a_glb(default_example, tmp_path):
     scene = trimesh.load(out)
     mesh = next(iter(scene.geometry.values()))
     assert 1000 < len(mesh.faces) <= 25_000 * 1.05  # the preview detail budget
-    assert max(mesh.extents) == pytest.approx(0.3, rel=1e-3)  # the default size, in metres
+    z_up = mesh.vertices[:, [0, 2, 1]]
+    assert max(dimensions(z_up).values()) == pytest.approx(0.3, rel=1e-3)  # the default size, in metres
     assert abs(mesh.bounds[0][1]) < 1e-6  # +Y up, standing on y = 0
     assert mesh.visual.kind == "texture"
     albedo = np.asarray(mesh.visual.material.baseColorTexture.convert("RGB"))

@@ -137,5 +137,5 @@ def test_each_stage_is_recorded_once_when_the_gpu_stage_runs_in_its_own_segment(
     plan = BatchPlan(preset="preview", overrides=(), segments=plan_segments(configured, True),
                      products={".glb": ("export", "model.glb")}, threads=1)
     result = process_capture(Capture("toy", tmp_path / "toy.mp4", "video"), plan, Recording(), tmp_path)
-    assert [row["stage"] for row in result.stages] == ["frames", "poses", "normalize", "train"]
+    assert [row["stage"] for row in result.stages] == ["frames", "poses", "normalize", "scale", "train"]
     assert result.status == "failed" and result.failed_stage == "train"

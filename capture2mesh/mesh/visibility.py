@@ -1,0 +1,59 @@
+"""Which parts of a surface the cameras saw, and colour for the parts they did not.
+
+No view constrains the colour of a surface no camera saw (an object's underside, the inside of
+a handle): the colour network extrapolates there, often to a pale mean. Such surface takes the
+colour of the nearest seen surface instead.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+OFFSET = 1e-3
+"""How far (capture units) a ray starts off the surface, so that it does not hit its own face."""
+
+
+def seen_vertices(mesh: trimesh.Trimesh, transforms: dict) -> np.ndarray:
+    """Per vertex, whether some camera of `transforms` (a transforms.json in the mesh's coordinates:
+    camera-to-world, OpenGL axes) has it in frame, facing it, with no surface in between."""
+    intersector = trimesh.ray.ray_pyembree.RayMeshIntersector(mesh)
+    points, normals = np.asarray(mesh.vertices), np.asarray(mesh.vertex_normals)
+    starts = points + OFFSET * normals
+    seen = np.zeros(len(points), bool)
+    width, height = transforms["w"], transforms["h"]
+    for frame in transforms["frames"]:
+        camera_to_world = np.asarray(frame["transform_matrix"])
+        centre = camera_to_world[:3, 3]
+        to_camera = centre - starts
+        distance = np.linalg.norm(to_camera, axis=1)
+        directions = to_camera / distance[:, None].clip(1e-12)
+        local = (starts - centre) @ camera_to_world[:3, :3]  # OpenGL camera axes: x right, y up, −z forward
+        depth = -local[:, 2]
+        value = {key: frame.get(key, transforms.get(key)) for key in ("fl_x", "fl_y", "cx", "cy")}
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = value["cx"] + value["fl_x"] * local[:, 0] / depth
+            v = value["cy"] - value["fl_y"] * local[:, 1] / depth
+        candidates = np.flatnonzero(~seen & (depth > 0) & (u >= 0) & (u < width) & (v >= 0) & (v < height)
+                                    & (np.einsum("ij,ij->i", normals, directions) > 0))
+        if len(candidates) == 0:
+            continue
+        locations, rays, _ = intersector.intersects_location(starts[candidates], directions[candidates],
+                                                            multiple_hits=False)
+        blocked = np.zeros(len(candidates), bool)
+        hit_distance = np.linalg.norm(locations - starts[candidates][rays], axis=1)
+        blocked[rays[hit_distance < distance[candidates][rays]]] = True
+        seen[candidates[~blocked]] = True
+    return seen
+
+
+def fill_from_nearest_seen(points: np.ndarray, colours: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """`colours` with each unseen point's replaced by that of the nearest seen point (unchanged where
+    nothing, or everything, was seen)."""
+    if seen.all() or not seen.any():
+        return colours
+    filled = colours.copy()
+    _, nearest = cKDTree(points[seen]).query(points[~seen])
+    filled[~seen] = colours[seen][nearest]
+    return filled
