@@ -23,15 +23,17 @@ class BakeParams:
                                    minimum=1000, maximum=1_000_000)
     atlas_timeout_s: float = runtime(300.0, "The atlas process is stopped after this long, and vertex colours are used.",
                                      minimum=1, maximum=86400)
+    fill_unseen: bool = setting(True, "Colour surface no camera saw (an underside, inside a handle) from the nearest "
+                                      "seen surface instead of the colour network's guess.")
     device: Literal["auto", "cpu", "cuda"] = runtime("auto", "auto: CUDA when available, else the CPU.")
 
 
 class BakeStage(Stage):
     name = "bake"
-    version = "2"  # 2: bake.json holds no timings (they are in the manifest)
+    version = "3"  # 2: bake.json holds no timings (they are in the manifest); 3: unseen surface filled
     summary = "UV atlas and albedo texture from the colour network (vertex colours if the atlas fails)."
     Params = BakeParams
-    inputs = ("cleanup", "train")
+    inputs = ("cleanup", "train", "normalize")
     outputs = ("mesh.npz", "texture/", "bake.json")
     key_figures = ("textured", "faces", "texture_size")
 
@@ -39,15 +41,21 @@ class BakeStage(Stage):
         import trimesh
         from PIL import Image
 
-        from capture2mesh.mesh.bake import AtlasFailed, bake_texture, uv_atlas, vertex_colour_function
+        from capture2mesh.mesh.bake import (
+            AtlasFailed, bake_texture, seen_colours_only, uv_atlas, vertex_colour_function,
+        )
         from capture2mesh.mesh.cleanup import repair_and_decimate
+        from capture2mesh.mesh.visibility import fill_from_nearest_seen, seen_vertices
 
         mesh = trimesh.load(ctx.input("cleanup", "mesh.ply"), process=False)
         figures: dict[str, Any] = {"faces_in": int(len(mesh.faces))}
         if len(mesh.faces) > params.max_atlas_faces:
             ctx.warn(f"decimating {len(mesh.faces)} → {params.max_atlas_faces} faces for the UV atlas")
             mesh = repair_and_decimate(mesh, params.max_atlas_faces)
-        colours = np.asarray(mesh.visual.vertex_colors)[:, :3]
+        transforms = json.loads(ctx.input("normalize", "transforms.json").read_text())
+        seen = seen_vertices(mesh, transforms) if params.fill_unseen else np.ones(len(mesh.vertices), bool)
+        colours = fill_from_nearest_seen(mesh.vertices, np.asarray(mesh.visual.vertex_colors)[:, :3], seen)
+        figures.update(unseen_vertex_percent=round(100 * float(1 - seen.mean()), 2))
         ctx.output_dir("texture")
         started = time.perf_counter()
         try:
@@ -62,13 +70,15 @@ class BakeStage(Stage):
         atlas_s = time.perf_counter() - started
         colour = (self._network_colours(ctx, params) if params.colour_source == "network"
                   else vertex_colour_function(atlas, colours))
+        texel_figures: dict[str, Any] = {}
         with ctx.progress("baking the albedo texture", None):
-            image, coverage = bake_texture(atlas, params.texture_size, colour)
+            image, coverage = bake_texture(atlas, params.texture_size,
+                                           seen_colours_only(colour, atlas, seen, texel_figures))
         Image.fromarray(image).save(ctx.output("texture/albedo.png"))
         np.savez(ctx.output("mesh.npz"), vertices=atlas.vertices, faces=atlas.faces,
                  colours=colours[atlas.source_vertex], uvs=atlas.uvs)
         result = dict(figures, textured=True, faces=int(len(atlas.faces)), texture_size=params.texture_size,
-                      colour_source=params.colour_source, texel_coverage=round(coverage, 4),
+                      colour_source=params.colour_source, texel_coverage=round(coverage, 4), **texel_figures,
                       seam_vertices=int(len(atlas.vertices) - len(mesh.vertices)))
         ctx.output("bake.json").write_text(json.dumps(result, indent=2))  # no timings: equal work, equal bytes
         return dict(result, atlas_s=round(atlas_s, 2), bake_s=round(time.perf_counter() - started - atlas_s, 2))

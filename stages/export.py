@@ -69,14 +69,18 @@ class ExportStage(Stage):
 
         from capture2mesh.mesh.preview import png, render_views
 
-        mesh = trimesh.load(folder / "model.ply", process=False)
+        mesh = trimesh.load(folder / "model.ply", process=False)  # the geometry, merged across atlas seams
+        textured = trimesh.load(folder / "model.glb", force="mesh", process=False)
         components = len(trimesh.graph.connected_components(mesh.face_adjacency, nodes=np.arange(len(mesh.faces))))
-        pictures = "".join(image(png(normal), alt="normals", caption="normals") +
-                           image(png(colour), alt="colour", caption="colour") for normal, colour in render_views(mesh))
+        azimuths = (30, 120, 210, 300)
+        pictures = "".join(image(png(normal), alt="normals", caption=f"normals, {azimuth}°") +
+                           image(png(colour), alt="colour", caption=f"as exported, {azimuth}°")
+                           for azimuth, (normal, colour) in zip(azimuths, render_views(textured, 320, azimuths)))
         unit = "m" if figures.get("unit") == "metres" else "capture radii"
         source = {"marker": "from the marker", "default": "a default: size unknown"}.get(
             figures.get("size_from"), f"from the measured {figures.get('size_from')}")
         rows = [("faces", len(mesh.faces)), ("vertices", len(mesh.vertices)), ("components", components),
                 ("watertight", mesh.is_watertight), ("textured", figures.get("textured")),
                 ("size (x, y up, z)", " × ".join(f"{v:.3f}" for v in mesh.extents) + f" {unit}, {source}")]
+        rows += [(f"file ({name.split('.')[1].upper()})", str((folder / name).resolve())) for name in self.outputs]
         return [Section("Result", f'<div class="grid">{pictures}</div>' + table(rows, ("mesh", "value")))]

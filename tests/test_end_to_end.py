@@ -126,6 +126,9 @@ def test_the_example_with_a_marker_exports_closed_at_its_true_height(tmp_path):
     assert mesh.extents[1] == pytest.approx(truth[1, 2] - truth[0, 2], rel=0.02)  # +Y up, metres
     mesh.merge_vertices(merge_tex=True, merge_norm=True)  # the atlas splits vertices along its seams
     assert mesh.is_watertight and figures["cleanup"]["open_edges"] == 0
+    seen, unseen = (np.array(figures["bake"][f"{name}_mean_colour"]) for name in ("seen", "unseen"))
+    assert figures["bake"]["unseen_texel_percent"] > 1  # the underside, the inside of the handle
+    assert np.abs(unseen - seen).max() <= 0.15 * seen.mean()  # not the pale guess of the colour network
 
 
 def _watch_video(tmp_path: Path, portrait_hevc: bool) -> Path:

@@ -53,16 +53,23 @@ def image_file(path: Path, alt: str = "", caption: str | None = None) -> str:
     return image(path.read_bytes(), mime, alt, caption)
 
 
+def shown(value: Any) -> str:
+    """A figure as a person reads it: floats to 3 significant digits (26.6, 0.993), whole above 1000."""
+    if isinstance(value, float) and not isinstance(value, bool):
+        return f"{value:.0f}" if abs(value) >= 1000 else f"{value:.3g}"
+    return str(value)
+
+
 def table(rows: Iterable[Iterable[Any]], header: Iterable[str] | None = None) -> str:
     head = "<tr>" + "".join(f"<th>{html.escape(str(h))}</th>" for h in header) + "</tr>" if header else ""
-    body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row) + "</tr>" for row in rows)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(shown(c))}</td>" for c in row) + "</tr>" for row in rows)
     return f"<table>{head}{body}</table>"
 
 
 def brief_figures(figures: dict[str, Any], names: tuple[str, ...]) -> str:
-    """`name=value` for the stage's key figures (every scalar when it names none)."""
+    """`name=value` for the stage's key figures (every scalar when it names none), rounded for reading."""
     chosen = names or tuple(k for k, v in figures.items() if isinstance(v, (int, float, str)))
-    return ", ".join(f"{k}={figures[k]}" for k in chosen if k in figures)
+    return ", ".join(f"{k}={shown(figures[k])}" for k in chosen if k in figures)
 
 
 def write_report(workdir: Path, configured: list[Configured], stages: list[dict[str, Any]],

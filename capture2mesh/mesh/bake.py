@@ -131,3 +131,23 @@ def vertex_colour_function(atlas: Atlas, vertex_colours: np.ndarray) -> ColourFu
         corner_colours = per_atlas_vertex[atlas.faces[faces]]  # N×3 corners×3 channels
         return np.round(np.einsum("nk,nkc->nc", weights, corner_colours)).astype(np.uint8)
     return colour
+
+
+def seen_colours_only(colour: ColourFunction, atlas: Atlas, seen: np.ndarray, figures: dict) -> ColourFunction:
+    """`colour`, with the texels on surface no camera saw (their face's weighted vertices mostly
+    unseen; `seen` per original vertex) coloured as the nearest seen texel. Puts the unseen share of
+    the texels and the mean sRGB colours of the seen and unseen ones into `figures`."""
+    from capture2mesh.mesh.visibility import fill_from_nearest_seen
+
+    seen_corners = seen[atlas.source_vertex].astype(np.float64)
+
+    def filled(points: np.ndarray, faces: np.ndarray, weights: np.ndarray) -> np.ndarray:
+        values = colour(points, faces, weights)
+        texel_seen = np.einsum("nk,nk->n", weights, seen_corners[atlas.faces[faces]]) > 0.5
+        result = fill_from_nearest_seen(points, values, texel_seen)
+        figures["unseen_texel_percent"] = round(100 * float(1 - texel_seen.mean()), 2) if len(points) else 0.0
+        for name, texels in (("seen", texel_seen), ("unseen", ~texel_seen)):
+            figures[f"{name}_mean_colour"] = (np.round(result[texels].mean(axis=0), 1).tolist()
+                                              if texels.any() else None)
+        return result
+    return filled

@@ -11,13 +11,17 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+FACING = 0.3
+"""A camera sees a surface well enough to trust its colour within acos(0.3) = 72.5° of its normal; at
+grazing angles the colour network gives the background's colour there."""
 OFFSET = 1e-3
 """How far (capture units) a ray starts off the surface, so that it does not hit its own face."""
 
 
-def seen_vertices(mesh: trimesh.Trimesh, transforms: dict) -> np.ndarray:
+def seen_vertices(mesh: trimesh.Trimesh, transforms: dict, facing: float = FACING) -> np.ndarray:
     """Per vertex, whether some camera of `transforms` (a transforms.json in the mesh's coordinates:
-    camera-to-world, OpenGL axes) has it in frame, facing it, with no surface in between."""
+    camera-to-world, OpenGL axes) has it in frame, with cos(view, normal) above `facing`, with no
+    surface in between."""
     intersector = trimesh.ray.ray_pyembree.RayMeshIntersector(mesh)
     points, normals = np.asarray(mesh.vertices), np.asarray(mesh.vertex_normals)
     starts = points + OFFSET * normals
@@ -36,7 +40,7 @@ def seen_vertices(mesh: trimesh.Trimesh, transforms: dict) -> np.ndarray:
             u = value["cx"] + value["fl_x"] * local[:, 0] / depth
             v = value["cy"] - value["fl_y"] * local[:, 1] / depth
         candidates = np.flatnonzero(~seen & (depth > 0) & (u >= 0) & (u < width) & (v >= 0) & (v < height)
-                                    & (np.einsum("ij,ij->i", normals, directions) > 0))
+                                    & (np.einsum("ij,ij->i", normals, directions) > facing))
         if len(candidates) == 0:
             continue
         locations, rays, _ = intersector.intersects_location(starts[candidates], directions[candidates],
@@ -48,12 +52,18 @@ def seen_vertices(mesh: trimesh.Trimesh, transforms: dict) -> np.ndarray:
     return seen
 
 
+NEIGHBOURS = 16
+"""How many of the nearest seen points an unseen point's colour is the mean of: a smooth blend of the
+seen surface round it, not one neighbour's texel."""
+
+
 def fill_from_nearest_seen(points: np.ndarray, colours: np.ndarray, seen: np.ndarray) -> np.ndarray:
-    """`colours` with each unseen point's replaced by that of the nearest seen point (unchanged where
-    nothing, or everything, was seen)."""
+    """`colours` with each unseen point's replaced by the mean of its NEIGHBOURS nearest seen points'
+    (unchanged where nothing, or everything, was seen)."""
     if seen.all() or not seen.any():
         return colours
     filled = colours.copy()
-    _, nearest = cKDTree(points[seen]).query(points[~seen])
-    filled[~seen] = colours[seen][nearest]
+    _, nearest = cKDTree(points[seen]).query(points[~seen], k=min(NEIGHBOURS, int(seen.sum())))
+    nearest = nearest.reshape(int((~seen).sum()), -1)
+    filled[~seen] = np.round(colours[seen][nearest].astype(np.float64).mean(axis=1)).astype(colours.dtype)
     return filled

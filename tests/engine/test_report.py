@@ -3,7 +3,7 @@ from __future__ import annotations
 import base64
 import re
 
-from capture2mesh.engine.report import REPORT, Section, image, write_report
+from capture2mesh.engine.report import REPORT, Section, brief_figures, image, table, write_report
 from capture2mesh.engine.runner import stage_status
 from tests.engine.toy_stages import Count, Upper
 
@@ -40,3 +40,11 @@ def test_report_lists_a_failed_stage_with_its_error(harness):
     rows[1].update(state="FAILED", error="count broke: the fix is X", folder=None)
     page = write_report(harness.work, configured, rows, None, "toy").read_text()
     assert "<td>count</td><td>FAILED</td>" in page and "count broke: the fix is X" in page
+
+
+def test_figures_are_rounded_for_reading():
+    figures = {"psnr": 26.56583023071289, "samples_per_second": 616258.2, "kept": 47, "unit": "metres",
+               "scale": 0.993053480708746}
+    assert brief_figures(figures, ()) == ("psnr=26.6, samples_per_second=616258, kept=47, unit=metres, "
+                                          "scale=0.993")
+    assert "<td>26.6</td>" in table([("psnr", figures["psnr"])])

@@ -74,15 +74,37 @@ def _context(stage: str, out, upstream) -> StageContext:
                         console=Console(file=io.StringIO()), upstream=upstream, show_progress=False)
 
 
-def _bake_then_export(tmp_path, monkeypatch=None):
+def ring_of_cameras(count: int = 12, radius: float = 4.0, elevation_deg: float = 30.0) -> dict:
+    """A transforms.json (OpenGL axes) of cameras in a ring above the origin, looking at it: the
+    bottom of a unit sphere there is seen by none."""
+    frames = []
+    for azimuth in np.linspace(0, 2 * np.pi, count, endpoint=False):
+        elevation = np.radians(elevation_deg)
+        centre = radius * np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth),
+                                    np.sin(elevation)])
+        back = centre / np.linalg.norm(centre)  # OpenGL: the camera looks along −z
+        right = np.cross([0.0, 0.0, 1.0], back)
+        right /= np.linalg.norm(right)
+        matrix = np.eye(4)
+        matrix[:3, :3] = np.column_stack([right, np.cross(back, right), back])
+        matrix[:3, 3] = centre
+        frames.append({"file_path": "images/x.png", "transform_matrix": matrix.tolist()})
+    return {"w": 200, "h": 200, "fl_x": 200.0, "fl_y": 200.0, "cx": 100.0, "cy": 100.0, "frames": frames}
+
+
+def _bake_then_export(tmp_path, fill_unseen: bool = True):
     cleanup = tmp_path / "cleanup"
     cleanup.mkdir()
     coloured_sphere().export(cleanup / "mesh.ply")
+    normalize = tmp_path / "normalize"
+    normalize.mkdir()
+    (normalize / "transforms.json").write_text(json.dumps(ring_of_cameras()))
     scale = tmp_path / "scale"
     scale.mkdir()
     (scale / "scale.json").write_text(json.dumps({"source": "none", "metres_per_unit": None}))
-    bake_context = _context("bake", tmp_path / "bake", {"cleanup": cleanup})
-    bake_figures = BakeStage().run(bake_context, BakeParams(texture_size=256, colour_source="vertex"))
+    bake_context = _context("bake", tmp_path / "bake", {"cleanup": cleanup, "normalize": normalize})
+    bake_figures = BakeStage().run(bake_context, BakeParams(texture_size=256, colour_source="vertex",
+                                                                   fill_unseen=fill_unseen))
     export_context = _context("export", tmp_path / "export", {"bake": tmp_path / "bake", "scale": scale})
     export_figures = ExportStage().run(export_context, ExportParams(height_m=0.5))
     return bake_context, bake_figures, export_figures
@@ -113,3 +135,22 @@ def test_bake_falls_back_to_vertex_colours_when_the_atlas_fails(tmp_path, monkey
     glb, colours = glb_vertex_colours(tmp_path / "export" / "model.glb")
     assert len(glb.faces) == len(coloured_sphere().faces) and len(colours) == len(glb.vertices)
     assert glb.visual.uv is None  # no atlas: colours only
+
+
+def test_surface_no_camera_saw_takes_the_colour_of_the_nearest_seen_surface(tmp_path):
+    """The sphere's blue channel is its height: 0 at the bottom no camera sees, about 37 where the
+    seen surface ends. Filled, the bottom is no darker than that rim; left as it was, it is black."""
+    def bottom_blue(folder, fill_unseen: bool) -> tuple[dict, np.ndarray]:
+        _, figures, _ = _bake_then_export(folder, fill_unseen)
+        ply = trimesh.load(folder / "export" / "model.ply", process=False)
+        bottom = ply.vertices[:, 1] < ply.vertices[:, 1].min() + 0.1 * np.ptp(ply.vertices[:, 1])  # +Y up
+        return figures, np.asarray(ply.visual.vertex_colors)[bottom, 2].astype(float)
+
+    (tmp_path / "filled").mkdir()
+    (tmp_path / "left").mkdir()
+    figures, filled = bottom_blue(tmp_path / "filled", True)
+    assert 5 < figures["unseen_vertex_percent"] < 50 and 5 < figures["unseen_texel_percent"] < 50
+    assert figures["unseen_mean_colour"] and figures["seen_mean_colour"]
+    assert filled.min() > 25
+    _, left = bottom_blue(tmp_path / "left", False)
+    assert left.min() < 10
