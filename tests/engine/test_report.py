@@ -3,7 +3,14 @@ from __future__ import annotations
 import base64
 import re
 
-from capture2mesh.engine.report import REPORT, Section, brief_figures, image, table, write_report
+from capture2mesh.engine.report import (
+    REPORT,
+    Section,
+    brief_figures,
+    image,
+    table,
+    write_report,
+)
 from capture2mesh.engine.runner import stage_status
 from tests.engine.toy_stages import Count, Upper
 

@@ -11,13 +11,18 @@ import zipfile
 import numpy as np
 import pytest
 import trimesh
+from capture2mesh.stages.bake import BakeParams, BakeStage
+from capture2mesh.stages.export import ExportParams, ExportStage
 from rich.console import Console
 
 from capture2mesh.engine.context import StageContext
 from capture2mesh.mesh import bake
-from capture2mesh.mesh.bake import AtlasFailed, bake_texture, uv_atlas, vertex_colour_function
-from capture2mesh.stages.bake import BakeParams, BakeStage
-from capture2mesh.stages.export import ExportParams, ExportStage
+from capture2mesh.mesh.bake import (
+    AtlasFailed,
+    bake_texture,
+    uv_atlas,
+    vertex_colour_function,
+)
 from tests.helpers import glb_vertex_colours
 
 
