@@ -11,8 +11,8 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-FACING = 0.2
-"""A camera sees a surface well enough to trust its colour within acos(0.2) = 78° of its normal; at
+FACING = 0.3
+"""A camera sees a surface well enough to trust its colour within acos(0.3) = 72.5° of its normal; at
 grazing angles the colour network gives the background's colour there (docs/decisions.md)."""
 OFFSET = 1e-3
 """How far (capture units) a ray starts off the surface, so that it does not hit its own face."""
