@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 from pathlib import Path
 
@@ -99,6 +100,9 @@ def test_example_capture_becomes_a_glb(default_example, tmp_path):
     assert 15 < scores["psnr"] < 60 and 10 < scores["psnr_masked"] < 60 and scores["psnr"] != scores["psnr_masked"]
     report = tmp_path / "work" / "report.html"
     assert "report:" in result.output and report.is_file()
+    page = report.read_text()
+    assert "as exported, 30°" in page and "normals, 300°" in page and "/model.glb</td>" in page
+    assert "psnr_holdout=" in page and not re.search(r"=\d+\.\d{4,}", page)  # figures rounded for reading
     if CHROMIUM is None:
         pytest.skip("Debian's chromium is not installed (`make system-deps`)")
     loaded, total = images_loaded(report, "example-report.png")
