@@ -270,7 +270,10 @@ class TrainStage(Stage):
                 if k in figures]
         previews = "".join(image_file(path, "normals", caption=f"step {int(path.stem.split('_')[1])}")
                            for path in sorted((folder / "previews").glob("step_*.png")))
+        final = folder / "previews" / "final.png"
+        large = (image_file(final, "normals", caption="normals of a held-out view, trained") if final.is_file()
+                 else "")
         return [Section("Training", image(training_curves_png(folder / "train_log.jsonl"), alt="training curves")
-                        + table(rows, ("figure", "value"))
+                        + table(rows, ("figure", "value")) + large
                         + (f"<p>Normals of a held-out view while training</p><div class=\"grid\">{previews}</div>"
                            if previews else ""))]

@@ -92,7 +92,8 @@ def run_segment_on_node(task: SegmentTask) -> SegmentResult:
 def _lost_node(error: Exception) -> dict[str, str | None]:
     message = str(error)
     node = re.search(r"node ID: ([0-9a-f]+)", message)
-    return {"node": node.group(1) if node else None, "error": f"{type(error).__name__}: {message.splitlines()[0]}"}
+    first = message.splitlines()[0].split(". ")[0] if message else ""  # Ray's advice on where to look follows
+    return {"node": node.group(1) if node else None, "error": f"{type(error).__name__}: {first}"}
 
 
 class RayExecutor:

@@ -183,6 +183,8 @@ class TrainConfig:
     preview_every: int = 200
     """A normal-map preview of the first held-out view every this many steps (0: none)."""
     preview_max_side: int = 96
+    final_preview_max_side: int = 256
+    """The trained model's normal map of that view, once, at this size: the report's large preview."""
     model: FieldConfig = field(default_factory=FieldConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
     hi_neus: HiNeusConfig = field(default_factory=HiNeusConfig)

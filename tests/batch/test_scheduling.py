@@ -139,3 +139,12 @@ def test_each_stage_is_recorded_once_when_the_gpu_stage_runs_in_its_own_segment(
     result = process_capture(Capture("toy", tmp_path / "toy.mp4", "video"), plan, Recording(), tmp_path)
     assert [row["stage"] for row in result.stages] == ["frames", "poses", "normalize", "scale", "train"]
     assert result.status == "failed" and result.failed_stage == "train"
+
+
+def test_a_lost_node_is_recorded_by_its_id_and_the_first_sentence_of_rays_message():
+    class NodeDiedError(Exception):
+        pass
+
+    lost = executors._lost_node(NodeDiedError("Task failed because the node it was running on is dead. Node IP: "
+                                              "127.0.0.1, node ID: 20ba48c1. This can happen if the node was …"))
+    assert lost == {"node": "20ba48c1", "error": "NodeDiedError: Task failed because the node it was running on is dead"}

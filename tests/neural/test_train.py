@@ -155,11 +155,14 @@ def test_every_backbone_trains_reproducibly_with_hi_neus(unit_capture, tmp_path,
 def test_normal_map_previews_show_the_surface_taking_shape(unit_capture, tmp_path):
     from PIL import Image
 
-    train(unit_capture, tmp_path, replace(TINY, preview_every=2, preview_max_side=24), torch.device("cpu"))
+    train(unit_capture, tmp_path, replace(TINY, preview_every=2, preview_max_side=24, final_preview_max_side=64),
+          torch.device("cpu"))
     previews = sorted((tmp_path / "previews").glob("step_*.png"))
     assert [p.name for p in previews] == ["step_000002.png", "step_000004.png", "step_000006.png"]
     image = np.asarray(Image.open(previews[-1]))
     assert image.shape == (18, 24, 3) and image.std() > 1  # the sphere's normals, not a blank frame
+    final = np.asarray(Image.open(tmp_path / "previews" / "final.png"))
+    assert final.shape == (48, 64, 3) and final.std() > 1  # the trained model's, larger
 
 
 def test_l_geo_is_off_from_its_stop_step(unit_capture, tmp_path):
