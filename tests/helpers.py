@@ -35,3 +35,12 @@ def glb_vertex_colours(path):
     if mesh.visual.kind == "vertex":
         return mesh, np.asarray(mesh.visual.vertex_colors)
     return mesh, np.asarray(mesh.visual.vertex_attributes["color"])
+
+
+def marker_example(folder: Path, frames: int, side: float, pattern: str, marker_id: int) -> Path:
+    """The example capture with a printed marker on its ground (scene units: metres), rendered fast."""
+    from capture2mesh.synthetic.render import ExampleSpec, render_example
+
+    render_example(folder, ExampleSpec(frames=frames, supersample=1, marker_size=side, marker_pattern=pattern,
+                                       marker_id=marker_id))
+    return folder

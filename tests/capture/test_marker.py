@@ -16,20 +16,17 @@ from capture2mesh.capture.marker import (
     projections_from_transforms,
     write_sheet,
 )
-from capture2mesh.synthetic.render import ExampleSpec, render_example
+from tests.helpers import marker_example
 
 
 @pytest.fixture(scope="module")
-def marker_example(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("marker-example")
-    render_example(out, ExampleSpec(frames=30, supersample=1, marker_size=0.37, marker_pattern="aruco5x5",
-                                    marker_id=11))
-    return out
+def capture(tmp_path_factory) -> Path:
+    return marker_example(tmp_path_factory.mktemp("marker-example"), 30, 0.37, "aruco5x5", 11)
 
 
-def test_a_marker_in_the_frames_is_triangulated_to_its_printed_side(marker_example):
-    transforms = json.loads((marker_example / "transforms.json").read_text())
-    sightings = detect([marker_example / frame["file_path"] for frame in transforms["frames"]])
+def test_a_marker_in_the_frames_is_triangulated_to_its_printed_side(capture):
+    transforms = json.loads((capture / "transforms.json").read_text())
+    sightings = detect([capture / frame["file_path"] for frame in transforms["frames"]])
     assert [(s.pattern, s.marker_id) for s in sightings] == [("aruco5x5", 11)]  # no other pattern mistaken
     result = fit(sightings[0], projections_from_transforms(transforms))
     assert result is not None and len(result.frames) >= 3
@@ -38,9 +35,9 @@ def test_a_marker_in_the_frames_is_triangulated_to_its_printed_side(marker_examp
     assert np.allclose(result.corners_unit[:, 2], 0.0, atol=0.01)  # flat on the ground
 
 
-def test_a_marker_seen_in_too_few_frames_gives_no_fit(marker_example):
-    transforms = json.loads((marker_example / "transforms.json").read_text())
-    (sighting,) = detect([marker_example / frame["file_path"] for frame in transforms["frames"]])
+def test_a_marker_seen_in_too_few_frames_gives_no_fit(capture):
+    transforms = json.loads((capture / "transforms.json").read_text())
+    (sighting,) = detect([capture / frame["file_path"] for frame in transforms["frames"]])
     sighting.corners = dict(list(sighting.corners.items())[:2])
     assert fit(sighting, projections_from_transforms(transforms)) is None
 

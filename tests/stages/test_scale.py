@@ -10,17 +10,14 @@ import pytest
 from rich.console import Console
 
 from capture2mesh.engine import StageContext
-from capture2mesh.synthetic.render import ExampleSpec, render_example
 from stages.scale import ScaleParams, ScaleStage
+from tests.helpers import marker_example
 
 
 @pytest.fixture(scope="module")
 def marker_capture(tmp_path_factory) -> Path:
     """A stand-in for normalize's folder: images/ and transforms.json, in metres."""
-    out = tmp_path_factory.mktemp("scale-example")
-    render_example(out, ExampleSpec(frames=24, supersample=1, marker_size=0.3, marker_pattern="apriltag36h11",
-                                    marker_id=4))
-    return out
+    return marker_example(tmp_path_factory.mktemp("scale-example"), 24, 0.3, "apriltag36h11", 4)
 
 
 def _scale(capture: Path, tmp_path: Path, size: float) -> tuple[dict, list[str]]:
