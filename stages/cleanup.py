@@ -25,12 +25,9 @@ class CleanupParams:
     smooth_steps: int = setting(0, "Taubin smoothing iterations (0 = none).", minimum=0, maximum=100)
     close_bottom: bool = setting(True, "Close the object's foot, left open where the ground was cut away, with a "
                                        "flat cap on the floor (a watertight bottom).")
-    floor_unseen_bottom: bool = setting(True, "Set the object's bottom onto the floor where neither it nor the floor "
-                                              "under it is in any view (Hi-NeuS at train.geo_solid=0 carves an unseen "
-                                              "bottom off the floor; at the default it lowered no vertex on the bench's "
-                                              "example, duck and bunny). A ball flattens only within about a quarter of "
-                                              "its radius of the contact, as the cameras see the floor farther out; "
-                                              "false keeps the bottom as trained.")
+    floor_unseen_bottom: bool = setting(True, "Set the object's bottom onto the floor where neither it nor the "
+                                              "floor under it is in any view (an unseen bottom comes out carved "
+                                              "off the floor); false keeps it as trained.")
 
 
 SUPPORT_DISTANCE = 0.02

@@ -35,10 +35,8 @@ class PosesParams:
                                      minimum=0, maximum=1)
     seed: int = setting(0, "Random seed of the mapper.", minimum=0, maximum=2_147_483_647)
     reproducible: bool = setting(
-        True, "Match, verify and map on one thread (SIFT extraction still on all): the same poses on every run, "
-              "whatever the thread count. False runs them on `threads` too, faster on many cores, but a few frame "
-              "pairs' RANSAC inliers then change from run to run, and with them the poses and the meshes trained on "
-              "them (example: matching 2.6 s on 2 threads, 3.2 s on one).")
+        True, "Match, verify and map on one thread (SIFT extraction uses all): the same poses on every run. "
+              "False is faster on many cores, but the poses then vary a little from run to run.")
     threads: int = runtime(-1, "COLMAP threads (-1: the run's --threads, else all cores); with `reproducible`, "
                                "they change no pose.", minimum=-1, maximum=1024)
 

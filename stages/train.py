@@ -26,28 +26,17 @@ class TrainParams:
         "ngp", "ngp: grid encoding + small MLPs; neus: NeuS's 8×256 MLP; neuralangelo: the grid, numerical "
                "gradients, curvature loss, levels coarse to fine.")
     gradient: Literal["analytic", "numerical"] = setting(
-        "analytic", "∇f exact by the chain rule (on the CPU compiled kernels give the grid's Jacobian and the ReLU SDF "
-                    "network's input gradient: nothing is differentiated twice) or by finite differences on 4 taps (the "
-                    "MLP runs on each).")
+        "analytic", "How ∇f is computed: analytic (the exact chain rule; compiled kernels on the CPU) or "
+                    "numerical (finite differences on 4 taps, the MLP run on each).")
     activation: Literal["relu", "softplus"] = setting("relu", "SDF-network activation (softplus for analytic gradients).")
     color_precision: Literal["float32", "auto", "bfloat16"] = setting(
-        "float32", "Hidden layers of the colour network in bfloat16 (float32 accumulation and output layer; auto: where "
-                   "the hardware runs bfloat16 natively). 1.2× faster steps here, but on one example capture it cost the "
-                   "object 3.7 dB of masked PSNR with the analytic gradient, so float32 is the default.")
+        "float32", "The colour network's hidden layers: float32, or bfloat16 with float32 accumulation (auto: "
+                   "bfloat16 where the hardware runs it natively). bfloat16 is faster, less accurate.")
     steps: int = setting(1600, "Optimization steps (2–4 min on 2 CPU cores at the preview sizes).",
                          minimum=1, maximum=10_000_000)
     rays_per_step: int = setting(
-        1024, "Rays per step that cross the unit sphere, drawn across all training views; the rays that miss it are "
-              "drawn too, in their share of the pixels, and cost no SDF sample (background only): the SDF's work per step does not "
-              "depend on how much of the frames the sphere fills. On the example (70 % of its pixels cross), 1024 drawn over all "
-              "pixels gave 0.2 / 0.1 dB less held-out PSNR and 0.7 / 0.3 dB less masked PSNR (plain / Hi-NeuS, seed 0) in 0.7× "
-              "the time (ablation of 2026-12-16, -uniform against -misses). 1024 rather than 512: the per-step costs that do not "
-              "grow with the rays (Adam, L_geo, per-op overhead) are shared by twice the samples, 1.2× the samples/s, "
-              "and the example's held-out PSNR was 0.7–1.8 dB higher on each of 3 seeds, both methods (ablation of 2026-12-15 "
-              "against that of 1a74a7f at 512). 2048 × 1100 steps (anneal 340, geo_start 275, refresh_every 7) ran at "
-              "1.03–1.2× the samples/s (Hi-NeuS, side by side) in about the same time, but weakened Hi-NeuS: on the bunny's seed 2 it took only 16 % "
-              "off the raw Noise%, and it lowered the object's PSNR against the plain backbone on 4 of 7 scene-seeds (bench "
-              "of 65340ef and its ablations of 2026-12-17): not the default.", minimum=1, maximum=1_048_576)
+        1024, "Rays per step that cross the unit sphere, over all training views; rays that miss it are drawn "
+              "too and render only the background, with no SDF sample.", minimum=1, maximum=1_048_576)
     learning_rate: float = setting(0.01, "Adam learning rate (warm-up, then cosine decay).", minimum=1e-06, maximum=1)
     grid_levels: int = setting(8, "Grid levels of the ngp encoding.", minimum=1, maximum=32)
     grid_log2_table: int = setting(16, "log2 entries per grid level.", minimum=8, maximum=24)
@@ -57,100 +46,62 @@ class TrainParams:
     fine_samples: int = setting(16, "Samples per ray placed by the coarse SDF.", minimum=0, maximum=1024)
     background_samples: int = setting(8, "NeRF++ background samples per ray.", minimum=0, maximum=1024)
     color_min_weight: float = setting(
-        1e-4, "The colour network runs only on samples whose rendering weight exceeds this (0: on all). Once the "
-              "surface is sharp that is a tenth (example) to a fifth (DTU 24) of them; 1.13× the samples/s on DTU 24, "
-              "held-out PSNR not lower.", minimum=0, maximum=1)
+        1e-4, "The colour network runs only on samples whose rendering weight exceeds this (0: on all); once "
+              "the surface is sharp that skips most samples.", minimum=0, maximum=1)
     anneal_steps: int = setting(500, "Cos-anneal length in steps.", minimum=0, maximum=10_000_000)
-    inv_s_floor: float = setting(100.0, "A floor under the variance's inv_s, rising geometrically from 20 at step 0 to "
-                                        "this at the last step (0: none, NeuS's free variance). Runs whose inv_s rises are above "
-                                        "it by step 200 (seeds 0, 1 of the example); there, seed 2's sank to 12 and meshed as fog (masked Chamfer "
-                                        "2.04 % of the diagonal), held up by the floor 0.65 %.",
+    inv_s_floor: float = setting(100.0, "A floor under the variance's inv_s, rising geometrically from 20 at "
+                                        "step 0 to this at the last step (0: none, NeuS's free variance): no "
+                                        "run meshes as fog.",
                                         minimum=0, maximum=100_000)
     w_eikonal: float = setting(0.1, "Eikonal loss weight (eq. 11).", minimum=0, maximum=100)
     hi_neus: bool = setting(True, "The Hi-NeuS refinement; false trains the plain backbone (the baseline).")
     buffer_resolution: int = refinement(
-        128, "Hi-NeuS grid-buffer resolution (32, 64 or 128). 128 against 64, same seeds (ablations of 2026-12-18 on "
-             "12b1383's bench): raw Noise% 38.4 against 41.8 on the example's seed 0 (plain 57.2) and 21.9 against 25.2 on "
-             "seed 2 (plain 41.8), the bunny 13.1 against 17.1 (plain 41.1), DTU 37 7.1 against 9.3 (plain 17.5), DTU 24 "
-             "1.5 against 1.4; the object's PSNR +0.03 to +0.14 dB on 6 of 7 scene-seeds (−0.01 on the example's seed 0); "
-             "unmasked Chamfer lower on the example's seeds 0–2 and the bunny, higher on the duck: over its seeds 0–2 a mean "
-             "of 0.672 against 0.550 % (plain 0.553), at an object PSNR of 29.57 against 29.39 dB (plain 29.37). "
-             "geo_margin=2 at 128 (the hinge length of 1 at 64) kept the duck at 0.612 % but left 41.0 % raw Noise on the "
-             "example's seed 0: not the default. The example's ground slab keeps its underside either way; at 128 it covers less ground (seed 0: "
-             "40.2k faces on its top against 45.2k, plain 83.7k; `benchmarks/diagnose.py noise-kinds`). A refresh reads "
-             "only the hit cells, so 128³ costs under 1 ms a step more than 64³ (AMD EPYC).", minimum=8, maximum=512)
+        128, "Hi-NeuS grid-buffer resolution in cells per side (32, 64 or 128): the pseudo-surface L_geo pulls "
+             "towards is this fine.", minimum=8, maximum=512)
     refresh_every: int = refinement(10, "Steps accumulated before the buffer is refreshed.", minimum=1, maximum=100_000)
     buffer_average: Literal["rays", "samples"] = refinement(
-        "samples", "What divides a buffer cell's summed weight (eq. 6's n_i): its samples, or the rays with samples in it "
-                   "(Alg. 1's ray hits). On the example, rays gave held-out / masked PSNR +0.03 / +0.08 dB on seed 0 and "
-                   "−0.06 / −0.24 dB on seed 1, Noise% alike (ablation of 2026-12-15): not the default.")
+        "samples", "What divides a buffer cell's summed weight (eq. 6's n_i): samples (its samples) or rays "
+                   "(the rays with samples in it, Alg. 1's ray hits).")
     geo_start: int = refinement(400, "Step at which L_geo switches on.", minimum=0, maximum=10_000_000)
-    geo_stop: int = refinement(0, "Step from which L_geo is off again, the last steps left to the photometric loss (0: never). "
-                                  "On the bunny, 1000 or 1200 did not bring back the PSNR L_geo cost (ablation of 2026-12-14).",
+    geo_stop: int = refinement(0, "Step from which L_geo is off again, the last steps left to the photometric "
+                                  "loss (0: never).",
                                   minimum=0, maximum=10_000_000)
-    w_geo: float = refinement(1.0, "L_geo weight (eq. 12). The paper's 0.01 or 0.1 are for 300k steps; with the 1-cell margin, "
-                                   "1.0 at our 1.6k steps took 50–53 % off the example's raw Noise% (held-out PSNR +0.02, −0.24, "
-                                   "+0.34 dB in three benches), 22–25 % off the bunny's at 0.6–0.7 dB less PSNR (benches of "
-                                   "2440e51, 44dbdfc, c2407f7).", minimum=0, maximum=100)
+    w_geo: float = refinement(1.0, "L_geo weight (eq. 12), 0 to 10; the paper's 0.01–0.1 are for 300k steps, "
+                                   "far more than a CPU budget.", minimum=0, maximum=100)
     geo_queries: Literal["samples", "weights"] = refinement(
         "samples", "Ray samples pulled to the surface for L_geo: any (removes surfaces no view sees) or by rendering weight.")
-    geo_band: float = refinement(0.0, "Pull only ray samples within this many buffer cells of the surface (|f|; 0: any "
-                                      "sample). Far samples mostly test whether f is a distance, and correcting it there "
-                                      "erodes thin seen surfaces nearby. 3 on the example (ablation of 2026-12-16): held-out "
-                                      "PSNR 25.44 / 25.17 dB on seeds 0 / 1 (default 25.34 / 25.12, plain 25.55 / 25.19), raw "
-                                      "Noise% 27.4 on seed 0 (default 19.8, plain 38.0): the same trade as geo_targets, not the default.",
+    geo_band: float = refinement(0.0, "Pull only ray samples within this many buffer cells of the surface (|f|; "
+                                      "0: any sample): far samples only test whether f is a distance.",
                                       minimum=0, maximum=1000)
-    geo_margin: float = refinement(1.0, "L_cd/L_global hinge in buffer cells: pulled points nearer the pseudo-surface than this are "
-                                        "left to the photometric loss (0: eqs. 7–8 as written; at w_geo 1 that cost the example 1.5 dB of "
-                                        "held-out PSNR and 70 % more masked Chamfer, with the numerical gradient). "
-                                        "1.5 with geo_solid (ablations `…-s26-margin15*.md`): the object's PSNR −0.45 "
-                                        "to +0.10 dB over 6 scene-seeds, Chamfer and Noise removal mostly a little worse.",
+    geo_margin: float = refinement(1.0, "L_cd/L_global hinge in buffer cells: pulled points nearer the "
+                                        "pseudo-surface than this are left to the photometric loss (0: eqs. 7–8 "
+                                        "as written).",
                                         minimum=0, maximum=100)
     geo_solid: float = refinement(
-        12.0, "Spare the L_geo pulled points on the face of a solid this many buffer cells deep (f < 0 that far behind them "
-              "along −∇f; 0: none, as the paper). L_cd removes the surfaces no view sees: a ground slab's underside, "
-              "a few cells under its seen top, but also the bottom an object stands on, which the plain backbone closes "
-              "better (duck, seed 0: 10.2 % of the GT missed there against 5.7 %). 12 against 0, seeds 0–2 (ablations of "
-              "2026-12-18 on the bench of 82120d2; plain in brackets): the duck's unmasked Chamfer 0.458 against 0.672 % of "
-              "the diagonal (0.553), masked PSNR 29.89 against 29.57 dB (29.37); the example's raw Noise% 20.9 against 20.1 "
-              "(33.1), Chamfer 1.285 against 1.244 (1.897), 28.96 against 29.02 dB (28.87); the bunny's Noise 6.3 against "
-              "4.7 (14.2), Chamfer 0.669 against 0.494 (1.194), 29.37 against 29.18 dB (29.44). DTU 37 keeps more of its "
-              "thick background: Noise 12.7 against 7.1 (17.5); DTU 24 1.2 against 1.5 (1.2). 6 and 24 did about as 12. "
-              "Most of that background is seen (85 % of its solid faces by some camera), but sparing only the faces whose "
-              "query lies in shadow took back a third of it (10.7 %) and lost all the duck gained (its Chamfer 0.665 %): "
-              "the duck gains by its seen faces too (ablations `…-s26-shadow*.md`).", minimum=0, maximum=1000)
+        12.0, "Spare the pulled points on the face of a solid this many buffer cells deep (f < 0 that far "
+              "behind them along −∇f; 0: none, as the paper), such as the bottom an object stands on.",
+              minimum=0, maximum=1000)
     geo_hinge: Literal["distance", "support"] = refinement(
-        "distance", "What the L_cd/L_global hinge spares: pulled points within geo_margin cells of their target (distance), "
-                    "or pulled points inside the targets' cells, with no margin elsewhere (support: a slab's unseen "
-                    "underside a cell under its seen top is pulled up too). On the example (2 seeds, ablation of "
-                    "2026-12-15) support gave the same Noise% and PSNR, masked PSNR +0.1 dB: not the default.")
-    geo_reverse: float = refinement(0.0, "Weight of L_cd's target → pulled-point half (eq. 7, bidirectional: 1, as the full preset; "
-                                         "0: one-sided, each pulled point goes to its nearest target). 0 at the CPU budget: "
-                                         "the same held-out PSNR, Noise% and Chamfer on the example and the bunny, 2–3 ms less per step.",
+        "distance", "What the hinge spares: distance (pulled points within geo_margin cells of their target) or "
+                    "support (points inside the targets' cells, no margin elsewhere).")
+    geo_reverse: float = refinement(0.0, "Weight of L_cd's target → pulled-point half (eq. 7: 1, bidirectional; "
+                                         "0: one-sided, each pulled point goes to its nearest target).",
                                          minimum=0, maximum=100)
     geo_project: bool = refinement(
-        False, "Move each drawn L_geo target onto the current surface (at most a buffer cell). On the example "
-               "(ablation of 2026-12-15, seeds 0 / 1): at geo_margin 1, held-out PSNR 25.46 / 25.19 dB, masked 28.68 / "
-               "28.58, Noise% 23.4 / 0 (off: 25.46 / 25.18, 28.76 / 28.08, 24.8 / 0); at geo_margin 0.5, Noise% 5.4 / 0 "
-               "but PSNR 25.23 / 25.19 (the ground goes): not the default.")
+        False, "Move each drawn L_geo target onto the current surface (at most a buffer cell) before it pulls.")
     geo_points: int = refinement(1024, "Pulled points x_q per step, and targets x_t unless geo_targets is set.",
                                  minimum=1, maximum=1_048_576)
-    geo_targets: int = refinement(0, "Targets x_t drawn per step (0: geo_points). More targets lie closer together on a seen "
-                                     "surface, so fewer of its points are pulled toward a target beside them. 4096 on the "
-                                     "example (ablation of 2026-12-16): held-out PSNR 25.42 / 25.16 dB on seeds 0 / 1 (default "
-                                     "25.34 / 25.12, plain 25.55 / 25.19), but raw Noise% 27.2 on seed 0 (default 19.8, plain "
-                                     "38.0): not the default.", minimum=0, maximum=1_048_576)
+    geo_targets: int = refinement(0, "Targets x_t drawn per step (0: geo_points); more targets lie closer "
+                                     "together on a seen surface, so fewer of its points are pulled aside.",
+                                     minimum=0, maximum=1_048_576)
     geo_contrast: float = refinement(1.0, "δ of the buffer's contrast w' = max(w + δ(w − mean w), 0) before targets are drawn "
                                           "(0: targets follow the averaged weights as they are).",
                                           minimum=0, maximum=100)
     w_surf: float = refinement(0.0, "Weight of L_surf (eq. 9: pulled points should have f = 0) inside L_geo. 0 by default: at our "
                                     "budgets 0.1 cost 0.5 dB of the object's PSNR and raised its masked Chamfer by 12 %.",
                                     minimum=0, maximum=100)
-    w_global: float = refinement(0.0, "Weight of L_global (eq. 8: the buffer's |f| should match the distance to the targets) inside "
-                                      "L_geo. 0 by default: at 0.1, on the example's seeds 0–2 and the bunny's 0–1 (ablation of "
-                                      "2026-12-16), the object's held-out PSNR was 0.09 dB lower on average and the example's masked "
-                                      "Chamfer 7–8 % higher on seeds 0 and 2; Noise% was lower (example seed 0: 32.9 % against 38.7 %, "
-                                      "plain 56.2 %; DTU 37: 7.37 % against 9.33 %, plain 16.72 %, benches of a1f2502 and fd1ffaa).",
+    w_global: float = refinement(0.0, "Weight of L_global inside L_geo (eq. 8: the buffer's |f| should match "
+                                      "the distance to the targets); 0: off.",
                                       minimum=0, maximum=100)
     image_max_side: int = setting(320, "Training images are resized to this longest side.", minimum=16, maximum=8192)
     seed: int = setting(0, "Random seed.", minimum=0, maximum=2_147_483_647)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import typing
 
 import pytest
@@ -34,6 +35,18 @@ def test_every_number_declares_a_range_that_holds_its_default_and_the_presets(st
         assert low <= field.default <= high, f"{stage.name}.{field.name}: default outside its range"
     for pipeline in presets().values():
         pipeline.configure()  # every preset's values lie in their ranges (build checks them)
+
+
+HISTORY = re.compile(r"\b20\d\d-\d\d-\d\d\b|\b[0-9a-f]{7,40}\b|ablation|benchmarks/|results/|bench of")
+"""What a help string must not carry: dates, commit hashes, citations of benches (docs/decisions.md does)."""
+
+
+@pytest.mark.parametrize("stage", STAGES, ids=lambda s: s.name)
+def test_every_help_string_says_what_the_setting_does_in_at_most_200_characters(stage):
+    for field in dataclasses.fields(stage.Params):
+        text = field.metadata.get("help") or ""
+        assert 0 < len(text) <= 200, f"{stage.name}.{field.name}: help of {len(text)} characters"
+        assert not HISTORY.search(text), f"{stage.name}.{field.name}: help cites history: {HISTORY.search(text)[0]}"
 
 
 PARTNERS = {"frames": {"target_frames": {"min_frames": "2"}, "min_frames": {"target_frames": "10000"},
