@@ -20,6 +20,7 @@ import cv2
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from run import RESULTS, _commit, machine
 
+from capture2mesh.cameras import projections
 from capture2mesh.capture import marker
 from capture2mesh.synthetic.render import ExampleSpec, render_example
 
@@ -39,7 +40,7 @@ def side_error(capture: Path, method: int) -> tuple[float, float, int]:
         for found, marker_id in zip(corners, [] if ids is None else ids.ravel()):
             if marker_id == 11:
                 sighting.corners[index] = found.reshape(4, 2).astype(float)
-    fit = marker.fit(sighting, marker.projections_from_transforms(transforms))
+    fit = marker.fit(sighting, projections(transforms))
     return 100 * (fit.side_unit / SIDE - 1), fit.residual_px, len(fit.frames)
 
 

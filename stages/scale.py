@@ -25,19 +25,19 @@ class ScaleStage(Stage):
     key_figures = ("source", "metres_per_unit")
 
     def run(self, ctx: StageContext, params: ScaleParams) -> dict[str, Any]:
+        from capture2mesh.cameras import projections
         from capture2mesh.capture.marker import (
             MIN_VIEWS,
             SQUARE_TOLERANCE,
             detect,
             fit,
-            projections_from_transforms,
         )
 
         transforms = json.loads(ctx.input("normalize", "transforms.json").read_text())
         names = [frame["file_path"] for frame in transforms["frames"]]
         sightings = detect([ctx.input("normalize", name) for name in names])
-        projections = projections_from_transforms(transforms)
-        fits = [f for f in (fit(s, projections) for s in sightings) if f is not None]
+        cameras = projections(transforms)
+        fits = [f for f in (fit(s, cameras) for s in sightings) if f is not None]
         good = [f for f in fits if f.square_error <= SQUARE_TOLERANCE]
         record: dict[str, Any] = {"source": "none", "metres_per_unit": None,
                                   "markers": [f.figures(names) for f in fits],

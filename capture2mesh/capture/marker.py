@@ -116,19 +116,6 @@ def fit(sighting: Sighting, projections: list[np.ndarray]) -> MarkerFit | None:
                      float(np.sqrt(np.mean(errors ** 2))), float((lengths.max() - lengths.min()) / max(side, 1e-12)))
 
 
-def projections_from_transforms(transforms: dict) -> list[np.ndarray]:
-    """K [R | t] per frame of a transforms.json (camera-to-world, OpenGL axes; intrinsics per frame or
-    shared at the top level)."""
-    flip = np.diag([1.0, -1.0, -1.0, 1.0])  # OpenGL ↔ OpenCV camera axes
-    out = []
-    for frame in transforms["frames"]:
-        value = {key: frame.get(key, transforms.get(key)) for key in ("fl_x", "fl_y", "cx", "cy")}
-        K = np.array([[value["fl_x"], 0, value["cx"]], [0, value["fl_y"], value["cy"]], [0, 0, 1.0]])
-        camera_to_unit = np.asarray(frame["transform_matrix"]) @ flip
-        out.append(K @ np.linalg.inv(camera_to_unit)[:3])
-    return out
-
-
 def marker_image(pattern: str, marker_id: int, pixels: int) -> np.ndarray:
     """The marker's black-and-white square (uint8, `pixels` wide), without its white margin."""
     dictionary = cv2.aruco.getPredefinedDictionary(PATTERNS[pattern])

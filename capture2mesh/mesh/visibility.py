@@ -11,6 +11,8 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from capture2mesh.cameras import projections
+
 FACING = 0.3
 """A camera sees a surface well enough to trust its colour within acos(0.3) = 72.5° of its normal; at
 grazing angles the colour network gives the background's colour there (docs/decisions.md)."""
@@ -27,18 +29,15 @@ def seen_vertices(mesh: trimesh.Trimesh, transforms: dict, facing: float = FACIN
     starts = points + OFFSET * normals
     seen = np.zeros(len(points), bool)
     width, height = transforms["w"], transforms["h"]
-    for frame in transforms["frames"]:
-        camera_to_world = np.asarray(frame["transform_matrix"])
-        centre = camera_to_world[:3, 3]
+    for frame, projection in zip(transforms["frames"], projections(transforms)):
+        centre = np.asarray(frame["transform_matrix"])[:3, 3]
         to_camera = centre - starts
         distance = np.linalg.norm(to_camera, axis=1)
         directions = to_camera / distance[:, None].clip(1e-12)
-        local = (starts - centre) @ camera_to_world[:3, :3]  # OpenGL camera axes: x right, y up, −z forward
-        depth = -local[:, 2]
-        value = {key: frame.get(key, transforms.get(key)) for key in ("fl_x", "fl_y", "cx", "cy")}
+        pixels = starts @ projection[:, :3].T + projection[:, 3]
+        depth = pixels[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            u = value["cx"] + value["fl_x"] * local[:, 0] / depth
-            v = value["cy"] - value["fl_y"] * local[:, 1] / depth
+            u, v = pixels[:, 0] / depth, pixels[:, 1] / depth
         candidates = np.flatnonzero(~seen & (depth > 0) & (u >= 0) & (u < width) & (v >= 0) & (v < height)
                                     & (np.einsum("ij,ij->i", normals, directions) > facing))
         if len(candidates) == 0:

@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from capture2mesh.cameras import projections
 from capture2mesh.capture.marker import (
     PATTERNS,
     detect,
     fit,
-    projections_from_transforms,
     write_sheet,
 )
 from tests.helpers import marker_example
@@ -28,7 +28,7 @@ def test_a_marker_in_the_frames_is_triangulated_to_its_printed_side(capture):
     transforms = json.loads((capture / "transforms.json").read_text())
     sightings = detect([capture / frame["file_path"] for frame in transforms["frames"]])
     assert [(s.pattern, s.marker_id) for s in sightings] == [("aruco5x5", 11)]  # no other pattern mistaken
-    result = fit(sightings[0], projections_from_transforms(transforms))
+    result = fit(sightings[0], projections(transforms))
     assert result is not None and len(result.frames) >= 3
     assert result.side_unit == pytest.approx(0.37, rel=0.01)  # the scene's units are metres
     assert result.residual_px < 1.0 and result.square_error < 0.02
@@ -39,7 +39,7 @@ def test_a_marker_seen_in_too_few_frames_gives_no_fit(capture):
     transforms = json.loads((capture / "transforms.json").read_text())
     (sighting,) = detect([capture / frame["file_path"] for frame in transforms["frames"]])
     sighting.corners = dict(list(sighting.corners.items())[:2])
-    assert fit(sighting, projections_from_transforms(transforms)) is None
+    assert fit(sighting, projections(transforms)) is None
 
 
 def test_frames_without_a_marker_have_none(tiny_example):
