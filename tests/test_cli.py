@@ -114,12 +114,12 @@ def test_pipelines_lists_presets_with_parameters():
 
 def test_stage_failure_exits_1_and_names_the_log(tmp_path, monkeypatch):
     from capture2mesh.errors import StageFailed
-    import capture2mesh.cli as cli
+    import capture2mesh.cli.running as running
 
     def failing(*args, **kwargs):
         raise StageFailed("Stage 'frames' failed: boom.", "Details are in /x/log.txt.")
 
-    monkeypatch.setattr(cli, "run_pipeline", failing)
+    monkeypatch.setattr(running, "run_pipeline", failing)
     source = tmp_path / "v.mp4"
     source.write_bytes(b"x")
     result = runner.invoke(app, ["run", str(source), "--work", str(tmp_path / "w")])

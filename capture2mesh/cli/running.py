@@ -1,113 +1,27 @@
-"""The command line: `capture2mesh run|stage|status|pipelines` here, `example|eval|psnr|batch` in commands.py.
-
-Exit codes: 0 ok, 1 a stage failed, 2 bad usage or bad input, 130 interrupted.
-"""
+"""The commands that run a preset and look at its work directory: `run`, `stage`, `status`, `pipelines`."""
 
 from __future__ import annotations
 
-import functools
 import json
 import shutil
-import signal
-import traceback
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, List, Optional
+from typing import Callable, List, Optional
 
 import typer
 from rich.console import Console
 from rich.table import Table
 
-from capture2mesh import __version__, writable
+from capture2mesh import writable
+from capture2mesh.cli.app import (
+    DEPTH, HEIGHT, MARKER_SIZE, WIDTH, Session, choose_preset, guarded, output_targets, size_overrides,
+)
 from capture2mesh.engine import params as params_mod
 from capture2mesh.engine.context import progress_text
-from capture2mesh.engine.lock import die_with_the_starter
 from capture2mesh.engine.manifest import write_json_atomic
-from capture2mesh.engine.report import REPORT, brief_figures, write_report
 from capture2mesh.engine.pipeline import load_preset, parse_overrides, presets
-from capture2mesh.engine.runner import (
-    RunOptions, RunRecord, StageOutcome, run_pipeline, stage_status,
-)
-from capture2mesh.errors import EXIT_INTERRUPTED, EXIT_STAGE_FAILED, InputError, UserFacingError
-
-app = typer.Typer(
-    name="capture2mesh",
-    help="Turn a phone video of an object into a VR-ready mesh (Hi-NeuS, no masks).\n\n"
-         "Exit codes: 0 ok, 1 a stage failed, 2 bad usage or input, 130 interrupted.",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-)
-
-
-@dataclass
-class Session:
-    console: Console
-    verbose: bool = False
-    quiet: bool = False
-
-
-def _version(value: bool) -> None:
-    if value:
-        typer.echo(f"capture2mesh {__version__}")
-        raise typer.Exit()
-
-
-@app.callback()
-def main_options(
-    ctx: typer.Context,
-    verbose: bool = typer.Option(False, "--verbose", "-v", help="Show tracebacks and more detail."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="Only errors and the final result."),
-    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
-                                 help="Print the version and exit."),
-) -> None:
-    ctx.obj = Session(console=Console(), verbose=verbose, quiet=quiet)
-
-
-def _guarded(command: Callable[..., None]) -> Callable[..., None]:
-    """Turn errors into one clear paragraph and an exit code (traceback only with --verbose)."""
-
-    @functools.wraps(command)
-    def wrapper(ctx: typer.Context, *args: Any, **kwargs: Any) -> None:
-        session: Session = ctx.obj
-        errors = Console(stderr=True)
-        previous = signal.signal(signal.SIGTERM, _raise_interrupt)
-        try:
-            command(ctx, *args, **kwargs)
-        except UserFacingError as error:
-            errors.print(f"[bold red]error[/bold red] {error.paragraph()}", highlight=False, soft_wrap=True)
-            raise typer.Exit(error.exit_code)
-        except KeyboardInterrupt:
-            errors.print("[bold yellow]interrupted[/bold yellow] Finished stages are kept; "
-                         "run the same command again to resume.")
-            raise typer.Exit(EXIT_INTERRUPTED)
-        except (typer.Exit, typer.Abort):
-            raise
-        except Exception as error:  # an unexpected failure outside a stage
-            if session.verbose:
-                errors.print(traceback.format_exc(), highlight=False)
-            errors.print(f"[bold red]error[/bold red] {type(error).__name__}: {error} "
-                         "(run with --verbose for the traceback)", highlight=False)
-            raise typer.Exit(EXIT_STAGE_FAILED)
-        finally:
-            signal.signal(signal.SIGTERM, previous)
-
-    return wrapper
-
-
-def _raise_interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt
-
-
-def _default_preset() -> str:
-    import importlib.util
-
-    if importlib.util.find_spec("torch") is not None:
-        import torch
-
-        if torch.cuda.is_available():
-            return "full"
-    return "preview"
+from capture2mesh.engine.report import REPORT, brief_figures, write_report
+from capture2mesh.engine.runner import RunOptions, RunRecord, StageOutcome, run_pipeline, stage_status
+from capture2mesh.errors import InputError
 
 
 def _print_outcome(session: Session) -> Callable[[StageOutcome], None]:
@@ -137,45 +51,7 @@ def _on_stage(session: Session, summary: Optional[Path], header: dict) -> Callab
     return on_stage
 
 
-def _targets(out: Optional[Path], formats: Optional[str]) -> list[Path]:
-    if formats is None:
-        return [out] if out is not None else []
-    if out is None:
-        raise InputError("--formats needs --out to name the files.", "Add e.g. --out toy.glb --formats glb,usdz.")
-    return [out.with_suffix(f".{f.strip().lower().lstrip('.')}") for f in formats.split(",") if f.strip()]
-
-
-def _check_out(pipeline_products: dict, out: Optional[Path], preset: str, last_stage: str) -> None:
-    if out is not None and out.suffix.lower() not in pipeline_products:
-        offered = ", ".join(sorted(pipeline_products)) or "none yet"
-        raise InputError(
-            f"Preset '{preset}' cannot write '{out.suffix or out.name}' files (it ends at stage "
-            f"'{last_stage}'; it writes: {offered}).",
-            "Choose one of those suffixes for --out, or leave --out out: the artifacts are in the work directory.",
-        )
-
-
-def _size_option(flag: str, what: str) -> Any:
-    return typer.Option(None, flag, min=0.0, help=f"{what} in metres: the export is scaled to it.")
-
-
-HEIGHT = _size_option("--height", "The object's measured height")
-WIDTH = _size_option("--width", "The long side of its footprint")
-DEPTH = _size_option("--depth", "The short side of its footprint")
-MARKER_SIZE = typer.Option(None, "--marker-size", min=0.0,
-                           help="The printed marker's black square side in metres (`capture2mesh marker`).")
-
-
-def size_overrides(height: Optional[float], width: Optional[float], depth: Optional[float],
-                   marker_size: Optional[float]) -> list[str]:
-    """--height/--width/--depth/--marker-size as the --set overrides they stand for."""
-    values = {"export.height_m": height, "export.width_m": width, "export.depth_m": depth,
-              "scale.marker_size_m": marker_size}
-    return [f"{name}={value}" for name, value in values.items() if value is not None]
-
-
-@app.command()
-@_guarded
+@guarded
 def run(
     ctx: typer.Context,
     input: Path = typer.Argument(..., help="A video (mp4/mov) or a folder of images."),
@@ -198,38 +74,34 @@ def run(
     session: Session = ctx.obj
     if not input.exists():
         raise InputError(f"The input {input} does not exist.", "Check the path and try again.")
-    preset_name = preset or _default_preset()
-    pipeline = load_preset(preset_name)
-    set_ = [*set_, *size_overrides(height, width, depth, marker_size)]
-    overrides = parse_overrides(set_)
-    configured = pipeline.configure(overrides)
-    targets = _targets(out, formats)
-    names = [item.name for item in configured]
+    chosen = choose_preset(preset, [*set_, *size_overrides(height, width, depth, marker_size)])
+    targets = output_targets(out, formats)
+    names = [item.name for item in chosen.configured]
     for target in targets:
-        _check_out(pipeline.products, target, preset_name, configured[-1].name)
-        made_by = pipeline.products[target.suffix.lower()][0]
+        made_by = chosen.product(target.suffix)[0]
         if until in names and names.index(until) < names.index(made_by):
             raise InputError(f"--out {target} is made by the '{made_by}' stage, which --until {until} does not reach.",
                              f"Leave out --out (the artifacts are in the work directory), or --until {until}.")
         writable.check_file(target, "--out")
     workdir = work or Path("capture2mesh-work") / input.stem
     writable.check_folder(workdir, "--work")
-    record = RunRecord(source=str(input.resolve()), preset=preset_name, overrides=overrides)
+    record = RunRecord(source=str(input.resolve()), preset=chosen.name, overrides=chosen.overrides)
     options = RunOptions(until=until, from_stage=from_stage, force=tuple(force), threads=threads,
                          show_progress=not session.quiet)
     reports: list[Optional[Path]] = []
     outcomes: dict[str, StageOutcome] = {}
-    show = _on_stage(session, summary, {"workdir": str(workdir), "preset": preset_name})
+    show = _on_stage(session, summary, {"workdir": str(workdir), "preset": chosen.name})
 
     def on_stage(outcome: StageOutcome) -> None:
         outcomes[outcome.name] = outcome
         show(outcome)
 
+    configured = chosen.configured
     run_pipeline(configured, workdir, record, options, session.console, on_stage=on_stage,
                  on_finish=lambda: reports.append(_write_report(session, workdir, configured, record)))
     report = reports[0] if reports else None
     for target in targets:
-        stage, artifact = pipeline.products[target.suffix.lower()]
+        stage, artifact = chosen.product(target.suffix)
         produced = workdir / stage / record.keys[stage][:12] / artifact
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(produced, target)
@@ -242,8 +114,7 @@ def run(
     session.console.print(f"work directory: {workdir}  (see `capture2mesh status --work {workdir}`)")
 
 
-@app.command()
-@_guarded
+@guarded
 def stage(
     ctx: typer.Context,
     name: str = typer.Argument(..., help="The stage to re-run."),
@@ -268,8 +139,7 @@ def stage(
         session.console.print(f"report: {report}")
 
 
-@app.command()
-@_guarded
+@guarded
 def status(
     ctx: typer.Context,
     work: Path = typer.Option(..., "--work", "-w", help="Work directory of an earlier `run`."),
@@ -317,8 +187,7 @@ def _write_report(session: Session, workdir: Path, configured: list, record: Run
         return None
 
 
-@app.command("pipelines")
-@_guarded
+@guarded
 def list_pipelines(
     ctx: typer.Context,
     as_json: bool = typer.Option(False, "--json", help="Print machine-readable JSON."),
@@ -352,16 +221,3 @@ def _cache_column(row: dict) -> str:
     if not row["invalidates_cache"]:
         return "no"
     return f"if {row['only_if']}" if row["only_if"] else "yes"
-
-
-# The other commands (example, eval, psnr, batch) live in commands.py; importing it registers them.
-from capture2mesh import commands  # noqa: E402,F401
-
-
-def main() -> None:
-    die_with_the_starter()
-    app()
-
-
-if __name__ == "__main__":
-    main()

@@ -1,25 +1,22 @@
-"""The commands beyond running a pipeline: `example`, `eval`, `psnr` and `batch` (registered on
-the CLI's app when cli.py imports this module)."""
+"""The commands around a run: `example` (a capture with ground truth), `marker` (a printable scale
+marker), `eval` (the paper's mesh metrics) and `psnr` (held-out PSNR of a trained model)."""
 
 from __future__ import annotations
 
 import json
-import os
 import shutil
 from pathlib import Path
-from typing import Callable, List, Optional
+from typing import Callable, Optional
 
 import typer
 from rich.table import Table
 
 from capture2mesh import writable
-from capture2mesh.cli import MARKER_SIZE, Session, _check_out, _default_preset, _guarded, app, size_overrides
-from capture2mesh.engine.pipeline import load_preset, parse_overrides
-from capture2mesh.errors import InputError, StageFailed
+from capture2mesh.cli.app import Session, guarded
+from capture2mesh.errors import InputError
 
 
-@app.command()
-@_guarded
+@guarded
 def example(
     ctx: typer.Context,
     out_dir: Path = typer.Argument(..., help="Folder to write the example capture into."),
@@ -77,8 +74,7 @@ def _check_marker(pattern: str, marker_id: int) -> None:
         raise InputError(f"Pattern {pattern} has ids 0 to {count - 1}, not {marker_id}.", "Choose an id in that range.")
 
 
-@app.command()
-@_guarded
+@guarded
 def marker(
     ctx: typer.Context,
     out: Path = typer.Argument(..., help="The PDF to write (an A4 sheet)."),
@@ -101,8 +97,7 @@ def marker(
                           f"--marker-size {size:g}", highlight=False)
 
 
-@app.command("eval")
-@_guarded
+@guarded
 def evaluate_mesh(
     ctx: typer.Context,
     mesh: Path = typer.Argument(..., help="The mesh to grade (PLY/OBJ/GLB); use the raw mesh for unmasked CD."),
@@ -140,8 +135,7 @@ def evaluate_mesh(
     session.console.print(table)
 
 
-@app.command()
-@_guarded
+@guarded
 def psnr(
     ctx: typer.Context,
     work: Path = typer.Option(..., "--work", "-w", help="Work directory of a run that finished training."),
@@ -163,61 +157,6 @@ def psnr(
     masked = f", masked {report['psnr_masked']:.2f} dB over {report['masked_views']} views" if report["psnr_masked"] else ""
     session.console.print(f"held-out PSNR {report['psnr']:.2f} dB over {report['held_out_views']} views{masked}",
                           highlight=False)
-
-
-@app.command()
-@_guarded
-def batch(
-    ctx: typer.Context,
-    folder: Path = typer.Argument(..., help="A folder of captures: videos, image folders, transforms.json or NeuS folders."),
-    out: Path = typer.Option(..., "--out", "-o", help="Output folder: <name>.glb per capture, batch.json, work/."),
-    preset: Optional[str] = typer.Option(None, "--preset", "-p", help="Pipeline preset [default: full with a GPU, else preview]."),
-    set_: List[str] = typer.Option([], "--set", help="Override a parameter for every capture: STAGE.PARAM=VALUE (repeatable)."),
-    jobs: int = typer.Option(1, "--jobs", "-j", help="Captures processed at the same time."),
-    threads: int = typer.Option(0, "--threads", help="Threads per job [default: this machine's cores / jobs]."),
-    executor: str = typer.Option("local", "--executor", help="'local' (child processes here) or 'ray' (Ray tasks)."),
-    address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address (e.g. 'auto'); default: a local Ray instance."),
-    formats: str = typer.Option("glb,usdz", "--formats", help="Comma-separated product formats to write per capture."),
-    marker_size: Optional[float] = MARKER_SIZE,
-) -> None:
-    """Process every capture in a folder; one failure never stops the others; a re-run resumes."""
-    from capture2mesh.batch.discover import discover
-    from capture2mesh.batch.display import print_capture, summary_table
-    from capture2mesh.batch.driver import BATCH_RECORD, BatchPlan, run_batch
-    from capture2mesh.batch.executors import LocalExecutor, RayExecutor, local_gpu_count
-    from capture2mesh.batch.tasks import plan_segments
-
-    session: Session = ctx.obj
-    if jobs < 1 or threads < 0:
-        raise InputError("Bad --jobs or --threads.", "Use --jobs ≥ 1 and --threads ≥ 0.")
-    if executor not in ("local", "ray"):
-        raise InputError(f"Unknown executor '{executor}'.", "Use --executor local or --executor ray.")
-    captures = discover(folder, skip=(out,))
-    writable.check_folder(out, "--out")
-    preset_name = preset or _default_preset()
-    pipeline = load_preset(preset_name)
-    set_ = [*set_, *size_overrides(None, None, None, marker_size)]
-    overrides = parse_overrides(set_)
-    configured = pipeline.configure(overrides)
-    suffixes = [f".{f.strip().lower().lstrip('.')}" for f in formats.split(",") if f.strip()]
-    for suffix in suffixes:
-        _check_out(pipeline.products, Path(f"x{suffix}"), preset_name, configured[-1].name)
-    runner = RayExecutor(address) if executor == "ray" else LocalExecutor(local_gpu_count())
-    plan = BatchPlan(preset=preset_name, overrides=tuple(set_), products={s: pipeline.products[s] for s in suffixes},
-                     segments=plan_segments(configured, split_gpu_stages=runner.gpus > 0),
-                     threads=threads or max(1, (os.cpu_count() or 1) // jobs))
-    session.console.print(f"{len(captures)} captures, preset {preset_name}, {jobs} at a time, "
-                          f"{plan.threads} threads each, executor {runner.name}", highlight=False)
-    try:
-        results = run_batch(captures, plan, runner, out, jobs, on_result=lambda r: print_capture(session.console, r))
-    finally:
-        runner.close()
-    session.console.print(summary_table(results))
-    session.console.print(f"batch record: {out / BATCH_RECORD}")
-    failed = [r.name for r in results if r.status != "done"]
-    if failed:
-        raise StageFailed(f"{len(failed)} of {len(results)} captures failed: {', '.join(failed)}.",
-                          f"See the errors above and each capture's log in {out / 'work'}/<name>/.")
 
 
 class _frame_progress:
