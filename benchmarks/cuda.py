@@ -121,7 +121,7 @@ def full_preset_training(capture: Path, minutes: float, device: torch.device, pr
         _, probe = train(capture, Path(folder), replace(config, steps=probe_steps, holdout_every=0), device)
     budget_steps = int(probe_steps / max(probe.seconds, 1e-6) * minutes * 60)
     steps = min(max(100, min(config.steps, budget_steps)), max_steps or config.steps)
-    scaled = replace(config, steps=steps, hi_neus=replace(config.hi_neus, start_step=min(config.hi_neus.start_step, steps // 4)),
+    scaled = replace(config, steps=steps, hi_neus=replace(config.hi_neus, geo_start=min(config.hi_neus.geo_start, steps // 4)),
                      render=replace(config.render, anneal_steps=min(config.render.anneal_steps, steps // 4)))
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats()

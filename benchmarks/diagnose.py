@@ -99,13 +99,13 @@ def geo_push(work: Path, train_key: str, batches: int) -> None:
     fields = load_fields(folder / "model.pt", folder / "train_config.json", device)
     views, _ = split_views(load_views(normalize, config.image_max_side, device), config.holdout_every)
     bank, generator = RayBank(views), torch.Generator().manual_seed(3)
-    buffer = hi_neus.GridBuffer(geo.resolution, device, geo.buffer_average)
+    buffer = hi_neus.GridBuffer(geo.buffer_resolution, device, geo.buffer_average)
     for _ in range(geo.refresh_every):  # one buffer window, as training fills it
         origins, directions, _ = bank.sample(config.rays_per_step, generator)
         out = render_rays(fields, origins, directions, config.render, 1.0, generator, create_graph=False)
         buffer.record(out.points, out.weights, out.sdf)
     state = buffer.refresh()
-    sampler = hi_neus.TargetSampler(state, geo.resolution, geo.contrast)
+    sampler = hi_neus.TargetSampler(state, geo.buffer_resolution, geo.geo_contrast)
     probes = _slab_probes(fields, _ground_height(normalize))
     params = list(fields.sdf.parameters())
     bands = ("|f| < 1 cell", "1–3 cells", "> 3 cells")
@@ -118,12 +118,12 @@ def geo_push(work: Path, train_key: str, batches: int) -> None:
         queries, sdf, normals = (out.points.reshape(-1, 3)[pick], out.sdf.reshape(-1)[pick],
                                  out.gradients.reshape(-1, 3)[pick])
         targets = sampler.draw(geo.target_count, generator)
-        cells = sdf.detach().abs() * geo.resolution / 2
+        cells = sdf.detach().abs() * geo.buffer_resolution / 2
         for band, chosen in zip(bands, (cells < 1, (cells >= 1) & (cells < 3), cells >= 3)):
             counts[band] += int(chosen.sum())
             if chosen.any():  # each band's share of the batch's mean L_geo, as training sums them
                 loss, _ = hi_neus.geometric_loss(fields.sdf, queries[chosen], sdf[chosen], normals[chosen], targets,
-                                                 state, sampler.support, geo.resolution, geo)
+                                                 state, sampler.support, geo.buffer_resolution, geo)
                 parts = torch.autograd.grad(loss * chosen.float().mean(), params, retain_graph=True, allow_unused=True)
                 for total, part in zip(gradients[band], parts):
                     if part is not None:

@@ -5,6 +5,10 @@ cache key; fields made with :func:`runtime` (threads, device, log level…) are 
 them never recomputes anything. A setting made with ``only_if="switch"`` counts only while the
 boolean setting ``switch`` is true: the stage never reads it otherwise, so changing it then does
 not recompute anything either.
+
+A library can declare its settings once, on its own (nested) config dataclasses, and a stage
+derive its flat parameter class from them with :func:`flat_params`; :func:`nested_config` builds
+the library's config back from the stage's parameters.
 """
 
 from __future__ import annotations
@@ -21,22 +25,78 @@ _CACHE_KEY = "cache_key"
 _HELP = "help"
 _ONLY_IF = "only_if"
 _RANGE = "range"
+_NAME = "name"
 
 Bound = float | None
 
 
 def setting(default: Any, help: str, only_if: str | None = None, *,
-            minimum: Bound = None, maximum: Bound = None) -> Any:
+            minimum: Bound = None, maximum: Bound = None, name: str | None = None) -> Any:
     """A parameter that changes the stage's result: part of the cache key (while the boolean
-    setting named by `only_if`, if any, is true)."""
+    setting named by `only_if`, if any, is true). `name`: on a nested config's field, its name
+    among the stage's flat parameters, where the field's own name would be ambiguous there."""
     return dataclasses.field(default=default, metadata={_CACHE_KEY: True, _HELP: help, _ONLY_IF: only_if,
-                                                        _RANGE: (minimum, maximum)})
+                                                        _RANGE: (minimum, maximum), _NAME: name})
 
 
 def runtime(default: Any, help: str, *, minimum: Bound = None, maximum: Bound = None) -> Any:
     """A parameter that only changes how the stage runs (speed, logging), never its result."""
     return dataclasses.field(default=default, metadata={_CACHE_KEY: False, _HELP: help,
                                                         _RANGE: (minimum, maximum)})
+
+
+def _settings_of(config_type: type) -> list[tuple[dataclasses.Field, Any]]:
+    """(field, type) of every field made with setting() or runtime() in `config_type` and the
+    dataclasses nested in it, in declaration order."""
+    hints = typing.get_type_hints(config_type)
+    found = []
+    for field in dataclasses.fields(config_type):
+        if dataclasses.is_dataclass(hints[field.name]):
+            found += _settings_of(hints[field.name])
+        elif _HELP in field.metadata:
+            found.append((field, hints[field.name]))
+    return found
+
+
+def flat_name(field: dataclasses.Field) -> str:
+    """A nested config field's name among a stage's flat parameters."""
+    return field.metadata.get(_NAME) or field.name
+
+
+def flat_params(name: str, config_type: type, module: str, extra: type | None = None) -> type:
+    """A frozen dataclass with one field per setting declared in `config_type`'s tree (by
+    flat_name: its default, help, range and switch carried over), then the fields of the
+    dataclass `extra` (the stage's own, e.g. runtime choices)."""
+    rows, seen = [], set()
+    for field, annotation in _settings_of(config_type):
+        key = flat_name(field)
+        if key in seen:
+            raise TypeError(f"{config_type.__name__}: two settings are named {key!r}; give one a name=")
+        seen.add(key)
+        rows.append((key, annotation, dataclasses.field(default=field.default, metadata=field.metadata)))
+    if extra is not None:
+        hints = typing.get_type_hints(extra)
+        rows += [(f.name, hints[f.name], dataclasses.field(default=f.default, metadata=f.metadata))
+                 for f in dataclasses.fields(extra)]
+    made = dataclasses.make_dataclass(name, rows, frozen=True)
+    made.__module__ = module  # where pickle finds it: the stage module assigns it to `name`
+    made.__doc__ = f"The settings of {config_type.__name__} (declared there), flat." + (
+        f" Then {extra.__name__}'s." if extra is not None else "")
+    return made
+
+
+def nested_config(config_type: type, params: Any) -> Any:
+    """`config_type` with each of its settings taken from `params` (a flat_params instance); a
+    setting whose switch is off takes its default, as it is out of the cache key."""
+    hints = typing.get_type_hints(config_type)
+    values = {}
+    for field in dataclasses.fields(config_type):
+        if dataclasses.is_dataclass(hints[field.name]):
+            values[field.name] = nested_config(hints[field.name], params)
+        elif _HELP in field.metadata:
+            key = flat_name(field)
+            values[field.name] = getattr(params, key) if _switched_on(params, field) else field.default
+    return config_type(**values)
 
 
 def value_range(field: dataclasses.Field) -> tuple[Bound, Bound]:

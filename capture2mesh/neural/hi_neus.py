@@ -1,5 +1,6 @@
 """Hi-NeuS global geometric refinement (Sec. 3.3): a grid buffer of multi-view rendering weights,
 targets resampled from it, pulled surface points, and L_geo = L_cd + w_surf L_surf + w_global L_global.
+`Refinement` (at the end) is what the training loop sees of it.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import torch
 from capture2mesh.neural.config import HiNeusConfig
 from capture2mesh.neural.fields import SDFField
 from capture2mesh.neural.native import library as native
+from capture2mesh.neural.rendering import RenderOutput
 from capture2mesh.neural.repeatable import fixed_order_mean
 
 
@@ -133,7 +135,7 @@ class TargetSampler:
 def onto_surface(field: SDFField, targets: torch.Tensor, max_shift: float) -> torch.Tensor:
     """Targets moved onto the current zero level set by one pulling step (eq. 4 applied to x_t),
     by at most `max_shift` (a buffer cell): a jittered target then lies on the surface its cell
-    holds, not anywhere in the cell's volume (HiNeusConfig.project_targets)."""
+    holds, not anywhere in the cell's volume (HiNeusConfig.geo_project)."""
     sdf, _, gradient = field.with_gradient(targets, create_graph=False)
     direction = gradient / gradient.norm(dim=-1, keepdim=True).clamp_min(1e-6)
     return (targets - sdf.reshape(-1, 1).clamp(-max_shift, max_shift) * direction).detach()
@@ -141,16 +143,16 @@ def onto_surface(field: SDFField, targets: torch.Tensor, max_shift: float) -> to
 
 def pick_queries(weights: torch.Tensor, sdf: torch.Tensor, config: HiNeusConfig,
                  generator: torch.Generator | None) -> torch.Tensor:
-    """Indices of the ray samples that are pulled to surface points x_q (HiNeusConfig.queries),
-    among those within `query_band` cells of the zero level set when a band is set."""
-    if config.query_band <= 0:
-        if config.queries == "weights":
-            return torch.multinomial(weights + 1e-6, config.points, replacement=True, generator=generator)
-        return torch.randint(len(weights), (config.points,), device=weights.device, generator=generator)
-    near = (sdf.abs() < config.query_band * 2.0 / config.resolution).to(weights.dtype)
-    odds = near * (weights + 1e-6) if config.queries == "weights" else near
+    """Indices of the ray samples that are pulled to surface points x_q (HiNeusConfig.geo_queries),
+    among those within `geo_band` cells of the zero level set when a band is set."""
+    if config.geo_band <= 0:
+        if config.geo_queries == "weights":
+            return torch.multinomial(weights + 1e-6, config.geo_points, replacement=True, generator=generator)
+        return torch.randint(len(weights), (config.geo_points,), device=weights.device, generator=generator)
+    near = (sdf.abs() < config.geo_band * 2.0 / config.buffer_resolution).to(weights.dtype)
+    odds = near * (weights + 1e-6) if config.geo_queries == "weights" else near
     # + 1e-12: with no sample in the band the draw is uniform, not an error (and no host sync to check)
-    return torch.multinomial(odds + 1e-12, config.points, replacement=True, generator=generator)
+    return torch.multinomial(odds + 1e-12, config.geo_points, replacement=True, generator=generator)
 
 
 def pull(points: torch.Tensor, sdf: torch.Tensor, gradients: torch.Tensor, detach_gradient: bool) -> torch.Tensor:
@@ -185,13 +187,13 @@ def beyond_margin(squared: torch.Tensor, margin: float) -> torch.Tensor:
 def hinged(squared: torch.Tensor, points: torch.Tensor, support: torch.Tensor, resolution: int,
            config: HiNeusConfig) -> torch.Tensor:
     """The distances of `points` to their nearest match (from squared ones) that L_cd and L_global
-    count, by HiNeusConfig.margin_mode: past `margin` cells, or wherever a point lies outside the
+    count, by HiNeusConfig.geo_margin_mode: past `geo_margin` cells, or wherever a point lies outside the
     targets' support."""
-    if config.margin_mode == "support":
+    if config.geo_hinge == "support":
         index, inside = cell_index(points, resolution)
         spared = inside & support[index]
         return torch.where(spared, torch.zeros_like(squared), torch.sqrt(squared + 1e-12))
-    return beyond_margin(squared, config.margin * 2.0 / resolution)  # cells → unit-cube lengths
+    return beyond_margin(squared, config.geo_margin * 2.0 / resolution)  # cells → unit-cube lengths
 
 
 @torch.no_grad()
@@ -215,12 +217,12 @@ def geometric_loss(field: SDFField, queries: torch.Tensor, sdf: torch.Tensor, gr
     pulled = pull(queries, sdf, gradients, config.detach_pull_gradient)
     to_targets = hinged(nearest(pulled, targets), pulled, support, resolution, config)
     spared = None
-    if config.solid_depth > 0:  # a solid's unseen faces are left to the photometric and eikonal losses
-        spared = within_solid(field, pulled.detach(), gradients.detach(), config.solid_depth * 2.0 / resolution)
+    if config.geo_solid > 0:  # a solid's unseen faces are left to the photometric and eikonal losses
+        spared = within_solid(field, pulled.detach(), gradients.detach(), config.geo_solid * 2.0 / resolution)
         to_targets = torch.where(spared, torch.zeros_like(to_targets), to_targets)
     loss_cd = 0.5 * (to_targets ** 2).mean()  # eq. 7, squared distances
-    if config.reverse_weight:
-        loss_cd = loss_cd + 0.5 * config.reverse_weight * (
+    if config.geo_reverse:
+        loss_cd = loss_cd + 0.5 * config.geo_reverse * (
             hinged(nearest(targets, pulled), targets, support, resolution, config) ** 2).mean()
     index, inside = cell_index(pulled, resolution)
     keep = inside & state.valid[index]  # x_q': inside the cube, in cells some ray sample reached
@@ -239,3 +241,60 @@ def geometric_loss(field: SDFField, queries: torch.Tensor, sdf: torch.Tensor, gr
     terms.update({"surf": loss_surf.item(), "global": loss_global.item()})
     return loss + config.w_surf * loss_surf + config.w_global * loss_global, terms
 
+
+
+class Refinement:
+    """Hi-NeuS as an add-on to a NeuS training step, in the order the step calls it: `record` the
+    step's ray samples into the buffer, `loss` (L_geo, once a refreshed buffer gives targets and
+    from `geo_start` on), then `refresh_if_due` at the end of each buffer window. `state_dict`
+    holds what a resumed run needs to take the same steps: the open window and the last refresh."""
+
+    def __init__(self, config: HiNeusConfig, device: torch.device):
+        self.config = config
+        self.buffer = GridBuffer(config.buffer_resolution, device, config.buffer_average)
+        self.previous: BufferState | None = None
+        self.sampler: TargetSampler | None = None
+
+    def running(self, step: int) -> bool:
+        """False from `geo_stop` on: no buffer, no L_geo, the last steps left to the photometric loss."""
+        return not 0 < self.config.geo_stop <= step
+
+    def record(self, out: RenderOutput) -> None:
+        self.buffer.record(out.points.detach(), out.weights.detach(), out.sdf.detach())
+
+    def loss(self, field: SDFField, out: RenderOutput, step: int,
+             generator: torch.Generator | None) -> tuple[torch.Tensor, dict[str, float]] | None:
+        """w_geo · L_geo for this step's samples and the terms to log, or None while it is off."""
+        config = self.config
+        if self.sampler is None or step < config.geo_start:
+            return None
+        targets = self.sampler.draw(config.target_count, generator)
+        if targets is None:
+            return None
+        if config.geo_project:
+            targets = onto_surface(field, targets, 2.0 / config.buffer_resolution)
+        pick = pick_queries(out.weights.detach().reshape(-1), out.sdf.detach().reshape(-1), config, generator)
+        loss, terms = geometric_loss(field, out.points.reshape(-1, 3)[pick], out.sdf.reshape(-1)[pick],
+                                     out.gradients.reshape(-1, 3)[pick], targets, self.previous,
+                                     self.sampler.support, config.buffer_resolution, config)
+        return config.w_geo * loss, {f"geo_{name}": value for name, value in terms.items()}
+
+    def refresh_if_due(self, step: int) -> None:
+        """At the end of a window of `refresh_every` steps: the buffer's averages become the
+        targets' distribution (eq. 6), and a new window starts."""
+        if (step + 1) % self.config.refresh_every == 0:
+            self.previous = self.buffer.refresh()
+            self.sampler = TargetSampler(self.previous, self.config.buffer_resolution, self.config.geo_contrast)
+
+    def state_dict(self) -> dict:
+        state: dict = {"buffer": self.buffer.state_dict()}
+        if self.previous is not None:
+            state["previous"] = {"weights": self.previous.weights, "sdf": self.previous.sdf,
+                                 "valid": self.previous.valid}
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        self.buffer.load_state_dict(state["buffer"])
+        if "previous" in state:
+            self.previous = BufferState(**state["previous"])
+            self.sampler = TargetSampler(self.previous, self.config.buffer_resolution, self.config.geo_contrast)

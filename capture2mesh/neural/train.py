@@ -59,17 +59,14 @@ def learning_rate_factor(step: int, config: TrainConfig) -> float:
 
 
 def _save_checkpoint(path: Path, step: int, fields: Fields, optimizer: torch.optim.Optimizer,
-                     generator: torch.Generator, buffer: hi_neus.GridBuffer | None,
-                     previous: hi_neus.BufferState | None) -> None:
+                     generator: torch.Generator, refinement: hi_neus.Refinement | None) -> None:
     """Everything the next steps depend on, so that a resumed run takes the very steps the
-    uninterrupted one would: the random generator's state and the Hi-NeuS buffer (its open window
-    and the last refreshed state) as well as the model and the optimizer."""
+    uninterrupted one would: the random generator's state and the refinement's buffer as well as
+    the model and the optimizer."""
     state = {"step": step, "fields": fields.state_dict(), "optimizer": optimizer.state_dict(),
              "generator": generator.get_state()}
-    if buffer is not None:
-        state["buffer"] = buffer.state_dict()
-    if previous is not None:
-        state["previous"] = {"weights": previous.weights, "sdf": previous.sdf, "valid": previous.valid}
+    if refinement is not None:
+        state.update(refinement.state_dict())
     temporary = path.with_suffix(".tmp")
     torch.save(state, temporary)
     os.replace(temporary, path)  # atomic: a kill never leaves a half-written checkpoint
@@ -90,21 +87,16 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
     checkpoint = resume_dir / CHECKPOINT
     start = 0
     generator = torch.Generator(device).manual_seed(config.seed)
-    buffer = (hi_neus.GridBuffer(config.hi_neus.resolution, device, config.hi_neus.buffer_average)
-              if config.hi_neus.enabled else None)  # the plain backbone: no R³ sums to hold or checkpoint
-    previous: hi_neus.BufferState | None = None
-    sampler: hi_neus.TargetSampler | None = None
+    # the Hi-NeuS add-on; the plain backbone has no R³ buffer to hold or checkpoint
+    refinement = hi_neus.Refinement(config.hi_neus, device) if config.hi_neus.enabled else None
     if checkpoint.exists():
         state = torch.load(checkpoint, map_location=device, weights_only=True)
         fields.load_state_dict(state["fields"])
         optimizer.load_state_dict(state["optimizer"])
         start = int(state["step"])
         generator.set_state(state["generator"].cpu())
-        if buffer is not None:
-            buffer.load_state_dict(state["buffer"])
-        if "previous" in state:
-            previous = hi_neus.BufferState(**state["previous"])
-            sampler = hi_neus.TargetSampler(previous, config.hi_neus.resolution, config.hi_neus.contrast)
+        if refinement is not None:
+            refinement.load_state_dict(state)
     history: list[dict] = []
     log_path = resume_dir / "train_log.jsonl"
     _keep_log_until(log_path, start)  # the steps after the checkpoint log their lines again
@@ -130,25 +122,13 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
             loss = loss + config.w_curvature * loss_curvature
             terms["curvature"] = loss_curvature.item()
 
-        stopped = 0 < config.hi_neus.stop_step <= step  # L_geo and the buffer are off from stop_step on
-        if buffer is not None and not stopped:
-            buffer.record(out.points.detach(), out.weights.detach(), out.sdf.detach())
-            if sampler is not None and step >= config.hi_neus.start_step:
-                targets = sampler.draw(config.hi_neus.target_count, generator)
-                if targets is not None and config.hi_neus.project_targets:
-                    targets = hi_neus.onto_surface(fields.sdf, targets, 2.0 / config.hi_neus.resolution)
-                if targets is not None:
-                    pick = hi_neus.pick_queries(out.weights.detach().reshape(-1), out.sdf.detach().reshape(-1),
-                                                config.hi_neus, generator)
-                    loss_geo, geo_terms = hi_neus.geometric_loss(
-                        fields.sdf, out.points.reshape(-1, 3)[pick], out.sdf.reshape(-1)[pick],
-                        out.gradients.reshape(-1, 3)[pick], targets, previous, sampler.support, config.hi_neus.resolution,
-                        config.hi_neus)
-                    loss = loss + config.hi_neus.w_geo * loss_geo
-                    terms.update({f"geo_{k}": v for k, v in geo_terms.items()})
-            if (step + 1) % config.hi_neus.refresh_every == 0:
-                previous = buffer.refresh()
-                sampler = hi_neus.TargetSampler(previous, config.hi_neus.resolution, config.hi_neus.contrast)
+        if refinement is not None and refinement.running(step):  # Hi-NeuS: + w_geo · L_geo (eq. 12)
+            refinement.record(out)
+            geo = refinement.loss(fields.sdf, out, step, generator)
+            if geo is not None:
+                loss = loss + geo[0]
+                terms.update(geo[1])
+            refinement.refresh_if_due(step)
 
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -159,8 +139,8 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
                 "Run again with a lower learning rate (--set train.learning_rate=0.005) or another seed "
                 "(--set train.seed=1).")
         optimizer.step()
-        if config.inv_s_floor_end > 0:  # projected step: v ≥ log(floor) / 10, as inv_s = exp(10 v)
-            floor = inv_s_floor(step + 1, config, fields.variance.initial_inv_s)
+        if config.inv_s_floor > 0:  # projected step: v ≥ log(floor) / 10, as inv_s = exp(10 v)
+            floor = inv_s_floor_at(step + 1, config, fields.variance.initial_inv_s)
             with torch.no_grad():
                 fields.variance.v.clamp_(min=math.log(floor) / 10.0)
         terms.update(step=step + 1, loss=loss.detach().item(), inv_s=inv_s,
@@ -171,7 +151,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
             with open(log_path, "a") as handle:
                 handle.write(json.dumps(terms) + "\n")
         if (step + 1) % config.checkpoint_every == 0:
-            _save_checkpoint(checkpoint, step + 1, fields, optimizer, generator, buffer, previous)
+            _save_checkpoint(checkpoint, step + 1, fields, optimizer, generator, refinement)
         if preview and (step + 1) % config.preview_every == 0:
             save_normal_map(resume_dir / "previews" / f"step_{step + 1:06d}.png",
                             normal_map(fields, preview[0], config.render))
@@ -198,10 +178,10 @@ def _keep_log_until(log_path: Path, step: int) -> None:
         log_path.write_text("".join(line for line in lines if line.strip() and json.loads(line)["step"] <= step))
 
 
-def inv_s_floor(step: int, config: TrainConfig, initial: float) -> float:
-    """TrainConfig.inv_s_floor_end's floor at `step`: geometric from `initial` to the end value."""
+def inv_s_floor_at(step: int, config: TrainConfig, initial: float) -> float:
+    """TrainConfig.inv_s_floor's floor at `step`: geometric from `initial` to the end value."""
     progress = min(step / max(config.steps, 1), 1.0)
-    return initial * (config.inv_s_floor_end / initial) ** progress
+    return initial * (config.inv_s_floor / initial) ** progress
 
 
 def load_held_out(capture: Path, held_out: list[View], max_side: int, device: torch.device) -> list[View]:

@@ -7,11 +7,13 @@ import pytest
 import torch
 
 from capture2mesh.neural import hi_neus
-from capture2mesh.neural.config import FieldConfig, GridConfig, HiNeusConfig, RenderConfig
+from capture2mesh.neural.config import PAPER_HI_NEUS, FieldConfig, GridConfig, HiNeusConfig, RenderConfig
 from capture2mesh.neural.encodings import GridEncoding
 from capture2mesh.neural.fields import ColorField, Fields, SDFField
 from capture2mesh.neural.native import library as native
 from capture2mesh.neural.rendering import _background, composite, neus_alpha, render_rays, sphere_interval
+
+PAPER = HiNeusConfig(**PAPER_HI_NEUS)  # L_geo as eqs. 7–10 write it
 
 
 def test_sdf_starts_as_the_init_sphere():
@@ -165,8 +167,8 @@ def test_pulling_an_exact_sdf_lands_on_the_surface_and_the_loss_sees_it():
     on_sphere = torch.nn.functional.normalize(torch.randn(4000, 3), dim=-1) * 0.5
     far_targets = on_sphere * 1.6  # a sphere of radius 0.8
     state = hi_neus.BufferState(torch.ones(64 ** 3), torch.zeros(64 ** 3), torch.ones(64 ** 3, dtype=torch.bool))
-    near, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, on_sphere, state, state.valid, 64, HiNeusConfig())
-    far, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, far_targets, state, state.valid, 64, HiNeusConfig())
+    near, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, on_sphere, state, state.valid, 64, PAPER)
+    far, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, far_targets, state, state.valid, 64, PAPER)
     assert near.item() < 0.01 < far.item()
 
 
@@ -192,13 +194,14 @@ def test_queries_are_any_ray_samples_or_drawn_by_weight():
     weights[7] = 1.0  # one visible surface sample
     generator = torch.Generator().manual_seed(0)
     sdf = torch.linspace(-0.5, 0.5, 1000)
-    by_weight = hi_neus.pick_queries(weights, sdf, HiNeusConfig(queries="weights", points=500), generator)
-    anywhere = hi_neus.pick_queries(weights, sdf, HiNeusConfig(queries="samples", points=500), generator)
+    by_weight = hi_neus.pick_queries(weights, sdf, HiNeusConfig(geo_queries="weights", geo_points=500), generator)
+    anywhere = hi_neus.pick_queries(weights, sdf, HiNeusConfig(geo_queries="samples", geo_points=500), generator)
     assert (by_weight == 7).float().mean() > 0.95
     assert (anywhere == 7).sum() < 10 and len(anywhere.unique()) > 300  # unseen places get queries too
-    banded = hi_neus.pick_queries(weights, sdf, HiNeusConfig(queries="samples", points=500, query_band=2), generator)
+    banded = hi_neus.pick_queries(weights, sdf, HiNeusConfig(geo_queries="samples", geo_points=500, geo_band=2, buffer_resolution=64),
+                                    generator)
     assert (sdf[banded].abs() < 2 * 2 / 64).all() and len(banded.unique()) > 40  # within two cells of 1/32, all of them
-    nowhere = hi_neus.pick_queries(weights, sdf + 9, HiNeusConfig(points=50, query_band=2), generator)
+    nowhere = hi_neus.pick_queries(weights, sdf + 9, HiNeusConfig(geo_points=50, geo_band=2), generator)
     assert len(nowhere) == 50  # no sample in the band: drawn anyway, uniformly
 
 
@@ -220,10 +223,10 @@ def test_the_margin_leaves_points_near_the_pseudo_surface_to_the_photometric_los
     cell = 2.0 / 64
     half_a_cell_out = sphere * (0.5 + 0.5 * cell)
     three_cells_out = sphere * (0.5 + 3 * cell)
-    config = HiNeusConfig(margin=1.0)
+    config = replace(PAPER, geo_margin=1.0)
     near, terms = hi_neus.geometric_loss(field, queries, sdf, gradient, half_a_cell_out, state, state.valid, 64, config)
     far, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, three_cells_out, state, state.valid, 64, config)
-    unhinged, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, half_a_cell_out, state, state.valid, 64, HiNeusConfig())
+    unhinged, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, half_a_cell_out, state, state.valid, 64, PAPER)
     assert terms["cd"] == 0.0 < unhinged.item()
     assert terms["global"] == 0.0  # the buffer says |f| = 0 there, and within the margin d counts as 0 too
     assert far.item() > 0.5 * (2 * cell) ** 2  # beyond the margin, the distance left still counts
@@ -234,10 +237,10 @@ def test_l_surf_and_l_global_at_weight_zero_are_neither_computed_nor_logged():
     targets = sphere * 0.7
     state.sdf.fill_(0.3)  # L_global = mean | |f| − d | is not 0 here
     alone, terms = hi_neus.geometric_loss(field, queries, sdf, gradient, targets, state, state.valid, 64,
-                                          HiNeusConfig(w_surf=0.0, w_global=0.0))
+                                          replace(PAPER, w_surf=0.0, w_global=0.0))
     assert set(terms) == {"cd", "valid_fraction"} and alone.item() == terms["cd"] > 0
     full, terms = hi_neus.geometric_loss(field, queries, sdf, gradient, targets, state, state.valid, 64,
-                                         HiNeusConfig(w_surf=0.1, w_global=0.1))
+                                         PAPER)
     assert terms["global"] > 0 and full.item() == pytest.approx(
         terms["cd"] + 0.1 * terms["surf"] + 0.1 * terms["global"], rel=1e-5)
 
@@ -256,10 +259,10 @@ def test_points_on_a_solid_are_spared_and_points_on_a_thin_shell_are_pulled():
     assert not hi_neus.within_solid(field, on_sphere, sphere, depth=1.2).any()  # deeper than its diameter
     assert not hi_neus.within_solid(_ThinShell(), sphere * 0.52, sphere, depth=0.1).any()
     far_targets = sphere * 0.7  # every pulled point is pulled 0.2, past any margin
-    config = HiNeusConfig(w_surf=0.0, w_global=0.0, reverse_weight=0.0)
+    config = replace(PAPER, w_surf=0.0, w_global=0.0, geo_reverse=0.0)
     pulled, terms = hi_neus.geometric_loss(field, queries, sdf, gradient, far_targets, state, state.valid, 64, config)
     spared, spared_terms = hi_neus.geometric_loss(field, queries, sdf, gradient, far_targets, state, state.valid, 64,
-                                                  replace(config, solid_depth=8.0))  # 8 cells of 1/32: 0.25 deep
+                                                  replace(config, geo_solid=8.0))  # 8 cells of 1/32: 0.25 deep
     assert pulled.item() > 0.01 and "solid_fraction" not in terms
     assert spared.item() == 0.0 and spared_terms["solid_fraction"] == 1.0
 
@@ -275,7 +278,7 @@ def _shell_cells(radius: float, resolution: int = 64) -> torch.Tensor:
 def test_the_support_hinge_spares_points_in_weighted_cells_and_pulls_the_rest_all_the_way():
     field, sphere, queries, sdf, gradient, state = _pulled_onto_an_exact_sphere(4000)
     cell = 2.0 / 64
-    support = HiNeusConfig(margin_mode="support", w_global=0.0, reverse_weight=0.0)
+    support = replace(PAPER, geo_hinge="support", w_global=0.0, geo_reverse=0.0)
     # The surface lies in the support: spared, though each target is half a cell off.
     seen, terms = hi_neus.geometric_loss(field, queries, sdf, gradient, sphere * (0.5 + 0.5 * cell), state,
                                          _shell_cells(0.5), 64, support)
@@ -286,7 +289,7 @@ def test_the_support_hinge_spares_points_in_weighted_cells_and_pulls_the_rest_al
     pulled_up, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, out, state, _shell_cells(0.5 + 1.5 * cell),
                                           64, support)
     hinged, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, out, state, state.valid, 64,
-                                       HiNeusConfig(margin=1.0, w_global=0.0, reverse_weight=0.0))
+                                       replace(PAPER, geo_margin=1.0, w_global=0.0, geo_reverse=0.0))
     assert pulled_up.item() == pytest.approx(0.5 * (1.5 * cell) ** 2, rel=0.1)
     assert hinged.item() < 0.25 * pulled_up.item()
 
@@ -318,9 +321,9 @@ def test_a_bfloat16_colour_network_gives_the_float32_colours_to_a_fraction_of_a_
 def test_a_one_sided_chamfer_lets_no_target_drag_points_to_itself():
     field, sphere, queries, sdf, gradient, state = _pulled_onto_an_exact_sphere(2000)
     targets = torch.cat([sphere * 0.5, torch.tensor([[0.0, 0.0, 0.95]])])  # the sphere, and one far target
-    both, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, targets, state, state.valid, 64, HiNeusConfig(w_global=0.0))
+    both, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, targets, state, state.valid, 64, replace(PAPER, w_global=0.0))
     one_sided, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, targets, state, state.valid, 64,
-                                          HiNeusConfig(w_global=0.0, reverse_weight=0.0))
+                                          replace(PAPER, w_global=0.0, geo_reverse=0.0))
     assert one_sided.item() < 1e-6 < both.item()  # only the far target's pull on the nearest point counted
 
 

@@ -17,7 +17,7 @@ TINY = TrainConfig(
     checkpoint_every=3, log_every=2,
     model=FieldConfig(hidden=16, grid=GridConfig(levels=2, log2_table=10, base_resolution=4, max_resolution=8)),
     render=RenderConfig(coarse_samples=8, fine_samples=4, background_samples=4, anneal_steps=4),
-    hi_neus=HiNeusConfig(resolution=16, refresh_every=2, start_step=2, points=64),
+    hi_neus=HiNeusConfig(buffer_resolution=16, refresh_every=2, geo_start=2, geo_points=64),
 )
 
 
@@ -166,7 +166,7 @@ def test_normal_map_previews_show_the_surface_taking_shape(unit_capture, tmp_pat
 
 
 def test_l_geo_is_off_from_its_stop_step(unit_capture, tmp_path):
-    config = replace(TINY, steps=8, log_every=1, hi_neus=replace(TINY.hi_neus, stop_step=6))
+    config = replace(TINY, steps=8, log_every=1, hi_neus=replace(TINY.hi_neus, geo_stop=6))
     history = train(unit_capture, tmp_path, config, torch.device("cpu"))[1].history
     with_geo = [row["step"] for row in history if "geo_cd" in row]
     assert with_geo and max(with_geo) == 6  # logged step = step index + 1: indices 2–5 have it
@@ -182,22 +182,22 @@ def test_targets_are_drawn_in_their_own_number_or_as_many_as_the_pulled_points(u
                         lambda sampler, count, generator: drawn.append(count) or original(sampler, count, generator))
     for folder in ("own", "same"):
         (tmp_path / folder).mkdir()
-    train(unit_capture, tmp_path / "own", replace(TINY, hi_neus=replace(TINY.hi_neus, targets=256)), torch.device("cpu"))
+    train(unit_capture, tmp_path / "own", replace(TINY, hi_neus=replace(TINY.hi_neus, geo_targets=256)), torch.device("cpu"))
     own, drawn[:] = list(drawn), []
     train(unit_capture, tmp_path / "same", TINY, torch.device("cpu"))
     assert own and set(own) == {256}
-    assert drawn and set(drawn) == {TINY.hi_neus.points}
+    assert drawn and set(drawn) == {TINY.hi_neus.geo_points}
 
 
 def test_the_inv_s_floor_holds_the_variance_to_its_rising_schedule(unit_capture, tmp_path):
-    from capture2mesh.neural.train import inv_s_floor
+    from capture2mesh.neural.train import inv_s_floor_at
 
-    config = replace(TINY, inv_s_floor_end=400.0, checkpoint_every=100, log_every=1)
+    config = replace(TINY, inv_s_floor=400.0, checkpoint_every=100, log_every=1)
     _, result = train(unit_capture, tmp_path, config, torch.device("cpu"))
     for row in result.history:
-        assert row["inv_s"] >= 0.999 * inv_s_floor(row["step"] - 1, config, 20.0)  # read before its own step
+        assert row["inv_s"] >= 0.999 * inv_s_floor_at(row["step"] - 1, config, 20.0)  # read before its own step
     assert result.inv_s == pytest.approx(400.0, rel=1e-3)  # free, a few steps leave it near its initial 20
-    assert inv_s_floor(0, config, 20.0) == pytest.approx(20.0) and inv_s_floor(3, config, 20.0) == pytest.approx(89.44, rel=1e-3)
+    assert inv_s_floor_at(0, config, 20.0) == pytest.approx(20.0) and inv_s_floor_at(3, config, 20.0) == pytest.approx(89.44, rel=1e-3)
 
 
 def test_a_diverged_training_says_which_rerun_helps(unit_capture, tmp_path, monkeypatch):

@@ -1,6 +1,6 @@
 from dataclasses import fields
 
-from capture2mesh.engine.params import cache_relevant
+from capture2mesh.engine.params import cache_relevant, describe
 from stages.train import TrainParams, train_config
 
 
@@ -9,10 +9,10 @@ def test_the_stages_hi_neus_parameters_reach_the_library_config():
                          geo_queries="weights", geo_margin=2.0, geo_contrast=0.5, geo_points=77, w_surf=0.3, w_global=0.4,
                          geo_reverse=0.5, geo_solid=3.0)
     config = train_config(params).hi_neus
-    assert (config.resolution, config.refresh_every, config.start_step) == (32, 7, 11)
-    assert (config.w_geo, config.queries, config.margin, config.contrast) == (0.5, "weights", 2.0, 0.5)
-    assert (config.w_surf, config.w_global, config.points, config.reverse_weight) == (0.3, 0.4, 77, 0.5)
-    assert config.solid_depth == 3.0
+    assert (config.buffer_resolution, config.refresh_every, config.geo_start) == (32, 7, 11)
+    assert (config.w_geo, config.geo_queries, config.geo_margin, config.geo_contrast) == (0.5, "weights", 2.0, 0.5)
+    assert (config.w_surf, config.w_global, config.geo_points, config.geo_reverse) == (0.3, 0.4, 77, 0.5)
+    assert config.geo_solid == 3.0
 
 
 def test_every_training_parameter_is_documented():
@@ -47,3 +47,36 @@ def test_without_a_compiler_training_says_so_with_the_fix(monkeypatch, tmp_path)
     backend, warning = kernel_backend("cpu")
     assert backend == "pytorch" and "5× slower" in warning and "Install a C compiler" in warning
     assert kernel_backend("cuda") == ("cuda", None)
+
+
+def test_each_training_setting_has_one_default_the_librarys():
+    from capture2mesh.neural.config import TrainConfig
+
+    assert train_config(TrainParams()) == TrainConfig()  # the stage's defaults are the library config's
+    library = {row["name"] for row in describe(TrainParams)} - {"device", "threads"}
+    assert {"w_geo", "geo_margin", "buffer_resolution", "grid_levels", "hi_neus", "inv_s_floor"} <= library
+
+
+def test_the_paper_preset_trains_the_equations_as_written():
+    from capture2mesh.engine.pipeline import load_preset
+
+    train = next(item for item in load_preset("paper").configure() if item.name == "train")
+    config = train_config(train.params).hi_neus
+    assert (config.geo_margin, config.geo_solid, config.geo_reverse) == (0.0, 0.0, 1.0)
+    assert (config.w_geo, config.w_surf, config.w_global) == (0.01, 0.1, 0.1)
+    preview = next(item for item in load_preset("preview").configure() if item.name == "extract")
+    assert next(item for item in load_preset("paper").configure() if item.name == "extract").params == preview.params
+
+
+def test_a_train_config_json_of_the_earlier_field_names_still_loads():
+    import json
+    from dataclasses import asdict
+
+    from capture2mesh.neural.config import config_from_dict
+
+    config = train_config(TrainParams(geo_margin=2.0, inv_s_floor=50.0))
+    written = json.loads(json.dumps(asdict(config)))
+    assert config_from_dict(written) == config
+    written["hi_neus"]["margin"] = written["hi_neus"].pop("geo_margin")  # as a cached training of version 10 wrote it
+    written["inv_s_floor_end"] = written.pop("inv_s_floor")
+    assert config_from_dict(written) == config
