@@ -182,7 +182,7 @@ def _nothing_under(offsets: np.ndarray, on_plane: int, tolerance: float, max_sha
 
 
 def normalize_scene(camera_centres: np.ndarray, viewing_directions: np.ndarray, camera_ups: np.ndarray,
-                    points: np.ndarray, margin: float = 1.15, look_at_fraction: float = 0.6,
+                    points: np.ndarray, *, margin: float, look_at_fraction: float,
                     seed: int = 0, min_ground_spread: float = 0.05) -> Normalization:
     """Compute the world → unit-sphere similarity (see the module docstring). The ground's normal
     becomes up when its inliers spread at least `min_ground_spread` × the camera distance along

@@ -140,9 +140,9 @@ def ground_remnants(mesh: trimesh.Trimesh, floor_top: float, lift: float = 0.08,
     return remnant | (low_faces & flat_and_low)
 
 
-def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, centre_radius: float = 0.5,
-                   shell_radius: float = 0.97, ground_band: float = 0.02, min_fraction: float = 0.01,
-                   close_bottom: bool = True, camera_centres: np.ndarray | None = None,
+def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, *, centre_radius: float, ground_band: float,
+                   close_bottom: bool, shell_radius: float = 0.97, min_fraction: float = 0.01,
+                   camera_centres: np.ndarray | None = None,
                    min_object_share: float = 0.02) -> tuple[trimesh.Trimesh, IsolationStats]:
     """In unit-sphere coordinates (z up): the components near the centre, above the ground.
 

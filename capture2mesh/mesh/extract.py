@@ -31,7 +31,7 @@ def _evaluate(sdf: SdfFn, points: np.ndarray, chunk: int) -> np.ndarray:
     return out
 
 
-def extract_mesh(sdf: SdfFn, resolution: int = 256, bound: float = 1.0, block: int = 8,
+def extract_mesh(sdf: SdfFn, resolution: int, *, block: int, bound: float = 1.0,
                  chunk: int = 262144, margin: float = 1.5) -> tuple[trimesh.Trimesh, ExtractionStats]:
     """Zero level set of `sdf` in the cube [−bound, bound]³ at `resolution`³ samples.
 

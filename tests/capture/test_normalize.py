@@ -3,7 +3,14 @@ from __future__ import annotations
 import numpy as np
 
 from capture2mesh.capture.alignment import rotation_angle_deg, similarity
-from capture2mesh.capture.normalize import closest_point_to_axes, normalize_scene, orbit_up, rotation_to_z
+import functools
+
+from capture2mesh.capture import normalize
+from capture2mesh.capture.normalize import closest_point_to_axes, orbit_up, rotation_to_z
+from stages.normalize import NormalizeParams
+
+normalize_scene = functools.partial(normalize.normalize_scene, margin=NormalizeParams().margin,
+                                    look_at_fraction=NormalizeParams().look_at_fraction)
 
 
 def _orbit(n=36, radius=3.0, elevation_deg=30.0, target=(0.2, -0.1, 0.5), up=(0, 0, 1)):

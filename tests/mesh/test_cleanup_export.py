@@ -4,7 +4,15 @@ import numpy as np
 import pytest
 import trimesh
 
-from capture2mesh.mesh.cleanup import DETAIL_BUDGETS, find_floor, isolate_object, open_edges, repair_and_decimate
+import functools
+
+from capture2mesh.mesh import cleanup
+from capture2mesh.mesh.cleanup import DETAIL_BUDGETS, find_floor, open_edges, repair_and_decimate
+from stages.cleanup import CleanupParams
+
+_STAGE = CleanupParams()
+isolate_object = functools.partial(cleanup.isolate_object, centre_radius=_STAGE.centre_radius,
+                                   ground_band=_STAGE.ground_band, close_bottom=_STAGE.close_bottom)
 from capture2mesh.mesh.export import srgb_to_linear, to_export_frame, unit_normals, write
 from tests.helpers import glb_vertex_colours
 
@@ -127,7 +135,7 @@ def test_a_capture_without_sparse_points_finds_its_tilted_table_on_the_mesh():
     plane = find_ground_plane(scene, cameras)
     assert plane is not None
     assert np.degrees(np.arccos(plane.normal @ normal)) < 1.0 and abs(plane.height - (-0.35)) < 0.005
-    kept, stats = isolate_on_plane(scene, plane)
+    kept, stats = isolate_on_plane(scene, plane, **isolate_object.keywords)
     assert len(kept.faces) == len(body.faces)  # the table is gone, the whole object is kept
     assert stats.ground_faces_removed >= len(scene.faces) - len(body.faces)
 
@@ -300,7 +308,7 @@ def test_the_unseen_bottom_goes_onto_a_tilted_table_found_on_the_mesh():
     cameras = _orbit() @ tilt[:3, :3].T
     plane = find_ground_plane(scene, cameras)
     assert plane is not None
-    kept, stats = isolate_on_plane(scene, plane, camera_centres=cameras)
+    kept, stats = isolate_on_plane(scene, plane, camera_centres=cameras, **isolate_object.keywords)
     underside = kept.vertex_normals @ plane.normal < -0.9
     assert stats.hidden_vertices_lowered > 0
     # On the floor that isolate_object finds on the mesh's table, to its 0.004-high bins.
