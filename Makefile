@@ -41,9 +41,11 @@ run: setup
 	$(BIN)/capture2mesh status --work $(WORK)
 
 test: setup system-deps
+	$(BIN)/ruff check .
 	$(BIN)/python -m pytest tests
 
 test-fast: setup system-deps
+	$(BIN)/ruff check .
 	$(BIN)/python -m pytest tests -m "not slow"
 
 # The poses benchmark compares against Debian's COLMAP 3.8 CLI; it is skipped where none can be installed.

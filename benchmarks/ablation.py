@@ -57,8 +57,8 @@ def dtu_variant_row(folder: Path, work: Path, variant: str) -> dict:
     train = overrides(variant)
     seconds, outcomes = _run(folder, work, train, until="extract")
     projections, masks = dtu_hull(folder)
-    culled = cull_by_visual_hull(trimesh.load(outcomes["extract"].folder / "raw.ply", process=False), projections, masks,
-                                 dilation_px=12)
+    raw = trimesh.load(outcomes["extract"].folder / "raw.ply", process=False)
+    culled = cull_by_visual_hull(raw, projections, masks, dilation_px=12)
     return {"variant": variant, "seconds": round(seconds, 1), **_training(outcomes, work),
             "noise_pct_raw": round(culled.noise_percent, 2), "raw_faces": culled.faces}
 
@@ -75,9 +75,12 @@ def main() -> None:
     parser.add_argument("variants", nargs="+", help="train.* overrides per variant, e.g. w_geo=1.0,geo_margin=1")
     parser.add_argument("--mesh", type=Path, help="Render this textured mesh instead of the bundled example object.")
     parser.add_argument("--mesh-up", choices=MESH_UP_AXES, default="y", help="The mesh file's up axis.")
-    parser.add_argument("--work", type=Path, help="Work directory, kept between runs (default: results/.work/<capture>).")
-    parser.add_argument("--capture", type=Path, help="An already rendered capture (default: rendered beside the work directory).")
-    parser.add_argument("--dtu", type=Path, metavar="FOLDER", help="A NeuS/DTU folder (cameras_sphere.npz, image/, mask/) "
+    parser.add_argument("--work", type=Path,
+                        help="Work directory, kept between runs (default: results/.work/<capture>).")
+    parser.add_argument("--capture", type=Path,
+                        help="An already rendered capture (default: rendered beside the work directory).")
+    parser.add_argument("--dtu", type=Path, metavar="FOLDER",
+                        help="A NeuS/DTU folder (cameras_sphere.npz, image/, mask/) "
                                                                   "instead of a rendered capture.")
     parser.add_argument("--name", help="Appended to the results' file name (`…-ablation-<capture>-<name>`), so that a "
                                        "second ablation on the same day and capture does not overwrite the first.")
@@ -95,7 +98,8 @@ def main() -> None:
     result = {"date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "host": socket.gethostname(),
               "machine": machine(),
               "commit": commit, "command": " ".join(["python", *sys.argv]), "capture": name, "rows": rows}
-    stem = f"{time.strftime('%Y-%m-%d')}-{socket.gethostname()}-ablation-{name}" + (f"-{args.name}" if args.name else "")
+    stem = (f"{time.strftime('%Y-%m-%d')}-{socket.gethostname()}-ablation-{name}"
+            + (f"-{args.name}" if args.name else ""))
     (RESULTS / f"{stem}.json").write_text(json.dumps(result, indent=2) + "\n")
     lines = [f"# Hi-NeuS ablation on {name}, {result['date']}", "", f"- machine: {result['machine']}",
              f"- commit: {commit}", f"- command: `{result['command']}`", "", *table(rows)]

@@ -46,7 +46,8 @@ def _alias_uninstalled_packages() -> None:
 
 
 def prepare(source: Path, destination: Path) -> None:
-    sys.path.insert(0, str(ROOT / "benchmarks"))  # imported here only: run.py needs trimesh, which the GPU machine lacks
+    # imported here only: run.py needs trimesh, which the GPU machine lacks
+    sys.path.insert(0, str(ROOT / "benchmarks"))
     from run import _pipeline
 
     with tempfile.TemporaryDirectory() as work:
@@ -108,11 +109,10 @@ def short_training(capture: Path, device: torch.device, steps: int = 60) -> dict
 
 def full_preset_training(capture: Path, minutes: float, device: torch.device, probe_steps: int = 40,
                          max_steps: int | None = None) -> dict:
-    from capture2mesh.pipelines.full import PIPELINE
-    from capture2mesh.stages.train import TrainParams, train_config
-
     from capture2mesh.neural.device import native_bfloat16
     from capture2mesh.neural.train import train
+    from capture2mesh.pipelines.full import PIPELINE
+    from capture2mesh.stages.train import TrainParams, train_config
 
     preset = next(step.params for step in PIPELINE.steps if step.stage.name == "train")
     config = replace(train_config(replace(TrainParams(), **preset), native_bfloat16(device)), preview_every=0,
@@ -121,7 +121,8 @@ def full_preset_training(capture: Path, minutes: float, device: torch.device, pr
         _, probe = train(capture, Path(folder), replace(config, steps=probe_steps, holdout_every=0), device)
     budget_steps = int(probe_steps / max(probe.seconds, 1e-6) * minutes * 60)
     steps = min(max(100, min(config.steps, budget_steps)), max_steps or config.steps)
-    scaled = replace(config, steps=steps, hi_neus=replace(config.hi_neus, geo_start=min(config.hi_neus.geo_start, steps // 4)),
+    scaled = replace(config, steps=steps,
+                     hi_neus=replace(config.hi_neus, geo_start=min(config.hi_neus.geo_start, steps // 4)),
                      render=replace(config.render, anneal_steps=min(config.render.anneal_steps, steps // 4)))
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats()
@@ -129,7 +130,8 @@ def full_preset_training(capture: Path, minutes: float, device: torch.device, pr
         _, result = train(capture, Path(folder), scaled, device)
     return {"preset_steps": config.steps, "steps": steps, "seconds": result.seconds,
             "steps_per_second": round(steps / result.seconds, 2), "samples_per_second": result.samples_per_second,
-            "peak_gpu_memory_gb": round(torch.cuda.max_memory_allocated() / 2**30, 2) if device.type == "cuda" else None,
+            "peak_gpu_memory_gb": round(torch.cuda.max_memory_allocated() / 2**30,
+                                        2) if device.type == "cuda" else None,
             "psnr_holdout": result.psnr_holdout, "final_losses": result.losses, "config": asdict(scaled)["hi_neus"]}
 
 
@@ -149,12 +151,14 @@ def check(capture: Path, out: Path, minutes: float, device: torch.device) -> Non
     report["parity_ok"] = all(value < 1e-3 for value in parity.values())
     # 12 steps are too few to learn (the loss is still at its start; 60 steps took DTU 24's from 0.30
     # to 0.11 on the CPU): a smoke run does not judge it
-    report["both_learn"] = None if smoke else all(run["last_loss"] < run["first_loss"] for run in report["short_training"])
+    report["both_learn"] = None if smoke else all(run["last_loss"] < run["first_loss"]
+                                                  for run in report["short_training"])
     out.mkdir(parents=True, exist_ok=True)
     (out / "cuda.json").write_text(json.dumps(report, indent=2) + "\n")
     full = report["full_preset"]
     lines = [f"# CUDA check {report['date']}", "", f"- GPU: {report['gpu']}, torch {report['torch']}",
-             f"- capture: {capture}", f"- parity (max |CPU − CUDA|): {parity} → {'ok' if report['parity_ok'] else 'FAILED'}",
+             f"- capture: {capture}",
+             f"- parity (max |CPU − CUDA|): {parity} → {'ok' if report['parity_ok'] else 'FAILED'}",
              f"- short training, both devices learn: {'not judged (smoke run)' if smoke else report['both_learn']} "
              f"({report['short_training']})",
              (f"- full preset: {full['steps']} of {full['preset_steps']} steps in {full['seconds']} s, "

@@ -63,7 +63,8 @@ def noise_kinds(work: Path, capture: Path) -> None:
     for extract in sorted((work / "extract").glob("*/raw.ply")):
         raw = trimesh.load(extract, process=False)
         train_key = json.loads((extract.parent / "manifest.json").read_text())["inputs"]["train"][:12]
-        inside = inside_visual_hull(trimesh.transform_points(raw.vertices, to_truth), projections, masks, dilation_px=4)
+        inside = inside_visual_hull(trimesh.transform_points(raw.vertices, to_truth), projections, masks,
+                                    dilation_px=4)
         noise = ~inside[raw.faces].all(axis=1)  # as `grade` counts it
         height, up = raw.triangles_center[:, 2] - ground, raw.face_normals[:, 2]
         top = noise & (np.abs(height) < 0.05) & (up > 0.5)
@@ -78,7 +79,8 @@ def _slab_probes(fields, ground: float) -> dict[str, torch.Tensor]:
     probes: dict[str, list[torch.Tensor]] = {"top": [], "middle": [], "underside": []}
     for radius in (0.3, 0.4, 0.5):
         for angle in np.linspace(0, 2 * np.pi, 12, endpoint=False):
-            line = torch.stack([torch.full_like(z, radius * np.cos(angle)), torch.full_like(z, radius * np.sin(angle)), z], -1)
+            line = torch.stack([torch.full_like(z, radius * np.cos(angle)),
+                                torch.full_like(z, radius * np.sin(angle)), z], -1)
             with torch.no_grad():
                 sdf = fields.sdf.sdf(line).reshape(-1)
             inside = (sdf < 0).nonzero().reshape(-1)
@@ -222,7 +224,8 @@ def main() -> None:
     missed.add_argument("mesh", type=Path, help="A mesh in the unit frame: raw.ply (extract) or mesh.ply (cleanup).")
     missed.add_argument("work", type=Path)
     missed.add_argument("capture", type=Path, help="The rendered capture (object.ply, masks/, scene.json).")
-    regions = commands.add_parser("psnr-regions", help="Held-out error on the object, the rest of the sphere, beyond it.")
+    regions = commands.add_parser("psnr-regions",
+                                  help="Held-out error on the object, the rest of the sphere, beyond it.")
     regions.add_argument("work", type=Path)
     regions.add_argument("capture", type=Path, help="The rendered capture (masks/).")
     regions.add_argument("train_keys", nargs="+", help="Train stage folders in WORK (prefixes are enough).")

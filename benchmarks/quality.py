@@ -27,7 +27,8 @@ from capture2mesh.evaluation.synthetic import grade
 from capture2mesh.synthetic.render import ExampleSpec, render_example
 
 SHARED = Path(os.environ.get("CAPTURE2MESH_SHARED") or Path(__file__).resolve().parents[1].parent / "shared") / "data"
-"""The shared data: `../shared/data` beside the checkout, or under $CAPTURE2MESH_SHARED (e.g. for a worktree elsewhere)."""
+"""The shared data: `../shared/data` beside the checkout, or under $CAPTURE2MESH_SHARED (e.g. for a
+worktree elsewhere)."""
 MESHES = {"duck": (SHARED / "meshes" / "duck" / "duck.obj", "y"),
           "bunny": (SHARED / "meshes" / "bunny" / "StanfordBunny.ply", "z"),
           "bunny-side": (SHARED / "meshes" / "bunny" / "StanfordBunny.ply", "y")}
@@ -109,13 +110,15 @@ def synthetic_rows(scene: str, capture: Path, work: Path, train: dict[str, str],
             continue
         transforms = outcomes["normalize"].folder / "transforms.json"
         raw = grade(trimesh.load(outcomes["extract"].folder / "raw.ply", process=False), capture, transforms)
-        row = {"benchmark": f"{scene}: {label}", "seconds": round(seconds, 1), **_training(outcomes, work, capture / "masks"),
+        row = {"benchmark": f"{scene}: {label}", "seconds": round(seconds, 1),
+               **_training(outcomes, work, capture / "masks"),
                "unmasked_cd_pct_diag": raw["unmasked_chamfer_pct_diagonal"],
                "masked_cd_pct_diag": raw["masked_chamfer_pct_diagonal"],
                "noise_pct_raw": raw["noise_percent"], "raw_faces": raw["faces"]}
         if export:
             cleaned = grade(trimesh.load(outcomes["cleanup"].folder / "mesh.ply", process=False), capture, transforms)
-            row.update(export_noise_pct=cleaned["noise_percent"], export_completeness_1pct=cleaned["completeness_1pct"],
+            row.update(export_noise_pct=cleaned["noise_percent"],
+                       export_completeness_1pct=cleaned["completeness_1pct"],
                        export_completeness_seen_1pct=cleaned["completeness_seen_1pct"],
                        export_masked_cd_pct_diag=cleaned["masked_chamfer_pct_diagonal"], export_faces=cleaned["faces"],
                        export_sparse_support_pct=outcomes["cleanup"].manifest["figures"].get(
@@ -138,7 +141,8 @@ def extraction_row(outcomes: dict) -> dict:
     fields = load_fields(train / "model.pt", train / "train_config.json", device)
     started = time.perf_counter()
     mesh, stats = extract_mesh(sdf_function(fields, device), resolution=513, block=8)
-    return {"benchmark": "example: 512³ extraction (preview network)", "seconds": round(time.perf_counter() - started, 1),
+    return {"benchmark": "example: 512³ extraction (preview network)",
+            "seconds": round(time.perf_counter() - started, 1),
             "target": "≤ 30 s", "faces": len(mesh.faces), "evaluated_points": stats.evaluated_points,
             "dense_points": stats.dense_points}
 
@@ -191,7 +195,8 @@ def run_suite(tmp: Path, quick: bool, scenes: tuple[str, ...] = SCENES, seed: in
             return rows
         for extra in EXTRA_SEEDS:  # one seed decides as much as the method (raw mesh only: the figures of #6)
             rows += _guarded(f"example, seed {extra}", lambda: synthetic_rows(
-                f"example, seed {extra}", example, tmp / "work-quality-example", {**train, "seed": str(extra)}, export=False))
+                f"example, seed {extra}", example, tmp / "work-quality-example",
+                {**train, "seed": str(extra)}, export=False))
     for name, (mesh, up) in MESHES.items():
         if name in scenes and mesh.exists():
             capture = tmp / f"quality-{name}"

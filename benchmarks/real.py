@@ -120,7 +120,8 @@ def temple_grades(stages_folder: Path, truth: dict[str, np.ndarray]) -> dict:
             "size_error_percent": [round(100 * float(e / b - 1), 1) for e, b in zip(extents, TEMPLE_BOX_M)]}
 
 
-def real_rows(work_root: Path, pictures: Path, prefix: str, plain: bool = True, only: tuple[str, ...] = ()) -> list[dict]:
+def real_rows(work_root: Path, pictures: Path, prefix: str, plain: bool = True,
+              only: tuple[str, ...] = ()) -> list[dict]:
     rows = []
     for name, source in captures(SHARED).items():
         if only and name not in only:

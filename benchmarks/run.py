@@ -60,7 +60,8 @@ def _commit(checkout: Path | None = None) -> str:
         return os.environ.get("CAPTURE2MESH_COMMIT", "unknown")
 
 
-def _pipeline(source: Path, work: Path, until: str | None = "normalize", preset: str = "preview") -> tuple[float, dict]:
+def _pipeline(source: Path, work: Path, until: str | None = "normalize",
+              preset: str = "preview") -> tuple[float, dict]:
     configured = load_preset(preset).configure({})
     record = RunRecord(source=str(source), preset=preset, overrides={})
     start = time.perf_counter()
@@ -100,8 +101,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="A smaller example, no real photos, no COLMAP CLI.")
     parser.add_argument("--keep", type=Path, metavar="DIR",
-                        help="Work in DIR and keep it (renders, stage caches, meshes); a new folder, as stages cached there "
-                             "are not re-run. Default: a temporary folder.")
+                        help="Work in DIR and keep it (renders, stage caches, meshes); a new folder, as stages "
+                             "cached there are not re-run. Default: a temporary folder.")
     parser.add_argument("--throughput", type=Path, metavar="CAPTURE",
                         help="Only the training-throughput rows, on this normalize stage folder.")
     parser.add_argument("--baseline", type=Path, metavar="CHECKOUT",
@@ -111,7 +112,8 @@ def main() -> None:
                              + ", ".join(quality.CHOICES) + f" ({', '.join(quality.OPT_IN)}: only when named).")
     parser.add_argument("--seed", type=int, default=0, help="With --scene: the training seed of both methods.")
     parser.add_argument("--real", action="store_true",
-                        help="Only the real captures of shared/data/real and the watch photos, with no flags (real.py).")
+                        help="Only the real captures of shared/data/real and the watch photos, with no "
+                             "flags (real.py).")
     args = parser.parse_args()
     if args.seed and not args.scene:
         parser.error("--seed applies to --scene runs only (the full bench trains the example at seeds 0-2)")
@@ -173,7 +175,8 @@ def main() -> None:
             seconds, outcomes = _pipeline(watch, tmp / "work-watch", until=None)
             rows.append(_real_capture_row("watch photos, normalize → export", seconds, outcomes))
         quality_rows = quality.run_suite(tmp, args.quick)
-        rows += throughput.throughput_rows(example_capture, steps=60 if args.quick else 200, repeats=1 if args.quick else 5)
+        rows += throughput.throughput_rows(example_capture, steps=60 if args.quick else 200,
+                                           repeats=1 if args.quick else 5)
     _write_results(commit, "-quick" if args.quick else "", rows, quality_rows)
 
 
@@ -217,7 +220,8 @@ def _write_results(commit: str, kind: str, rows: list[dict], quality_rows: list[
 
 
 QUALITY_COLUMNS = (("unmasked CD % diag", "unmasked_cd_pct_diag"), ("masked CD % diag", "masked_cd_pct_diag"),
-                   ("PSNR dB", "psnr_holdout_db"), ("masked PSNR dB", "psnr_masked_db"), ("Noise% (raw)", "noise_pct_raw"),
+                   ("PSNR dB", "psnr_holdout_db"), ("masked PSNR dB", "psnr_masked_db"),
+                   ("Noise% (raw)", "noise_pct_raw"),
                    ("export Noise%", "export_noise_pct"), ("export faces", "export_faces"),
                    ("export completeness @1 %", "export_completeness_1pct"),
                    ("… of the seen GT", "export_completeness_seen_1pct"),
@@ -235,7 +239,8 @@ def _quality_table(rows: list[dict]) -> list[str]:
         if "error" in row:
             lines.append(f"| {row['benchmark']}: failed | {row['error']} |" + " |" * (len(QUALITY_COLUMNS) - 1))
             continue
-        lines.append(f"| {row['benchmark']} | " + " | ".join(str(row.get(key, "")) for _, key in QUALITY_COLUMNS) + " |")
+        lines.append(f"| {row['benchmark']} | " + " | ".join(str(row.get(key, "")) for _,
+                                                             key in QUALITY_COLUMNS) + " |")
         if "dtu" in row["benchmark"] and "Hi-NeuS" in row["benchmark"]:
             for method, values in row["paper"].items():
                 cells = {"psnr_masked_db": values["psnr"], "noise_pct_raw": values["noise_pct"]}
@@ -273,7 +278,8 @@ def _figure3_table(rows: list[dict]) -> list[str]:
                      + f" | {verdict(plain, hi, 'psnr_holdout_db')} | {verdict(plain, hi, 'psnr_masked_db')} |")
     seeds = [pair for scene, pair in complete.items() if scene.startswith("example")]
     if len(seeds) > 1:
-        mean = {m: {k: round(sum(pair[m][k] for pair in seeds) / len(seeds), 3) for k in keys} for m in ("plain", "hi")}
+        mean = {m: {k: round(sum(pair[m][k] for pair in seeds) / len(seeds), 3) for k in keys}
+                for m in ("plain", "hi")}
         lines.append(f"| example, mean of {len(seeds)} seeds | "
                      + " | ".join(f"{mean['plain'][k]} → {mean['hi'][k]}" for k in keys)
                      + f" | {verdict(mean['plain'], mean['hi'], 'psnr_holdout_db')} | "

@@ -74,7 +74,8 @@ def throughput_rows(capture: Path, steps: int = 200, repeats: int = 5, turn: int
     runs: dict[bool, list[dict]] = {False: [], True: []}
     for repeat in range(repeats):
         order = (False, True) if repeat % 2 == 0 else (True, False)
-        for hi_neus, result in zip(order, _lockstep([_command(script, capture, steps, hi_neus, turn) for hi_neus in order])):
+        for hi_neus, result in zip(order,
+                                   _lockstep([_command(script, capture, steps, hi_neus, turn) for hi_neus in order])):
             runs[hi_neus].append(result)
     rows = []
     for hi_neus, results in runs.items():
@@ -103,10 +104,12 @@ def paired_rows(capture: Path, baseline: Path, steps: int = 200, repeats: int = 
         pairs = []
         for repeat in range(repeats):
             order = (here, there) if repeat % 2 == 0 else (there, here)
-            results = dict(zip(order, _lockstep([_command(script, capture, steps, hi_neus, turn, code) for code in order])))
+            results = dict(zip(order,
+                               _lockstep([_command(script, capture, steps, hi_neus, turn, code) for code in order])))
             pairs.append((results[here], results[there]))
         rows.append({"benchmark": f"throughput against {baseline}: {'Hi-NeuS' if hi_neus else 'plain'} (ngp)",
-                     "seconds": None, "ratio": round(statistics.median(b["step_ms"] / a["step_ms"] for a, b in pairs), 3),
+                     "seconds": None,
+                     "ratio": round(statistics.median(b["step_ms"] / a["step_ms"] for a, b in pairs), 3),
                      "step_ms": [a["step_ms"] for a, _ in pairs], "baseline_step_ms": [b["step_ms"] for _, b in pairs],
                      "samples_per_s": [a["samples_per_s"] for a, _ in pairs],
                      "how": f"{repeats} lockstep runs of {steps} steps ({turn} steps a turn, first mover alternating); "
@@ -114,7 +117,8 @@ def paired_rows(capture: Path, baseline: Path, steps: int = 200, repeats: int = 
     return rows
 
 
-def _command(script: Path, capture: Path, steps: int, hi_neus: bool, turn: int = 0, code: Path | None = None) -> list[str]:
+def _command(script: Path, capture: Path, steps: int, hi_neus: bool, turn: int = 0,
+             code: Path | None = None) -> list[str]:
     return [sys.executable, str(script), str(capture), "--steps", str(steps), "--child", "hi" if hi_neus else "plain",
             "--turn", str(turn), *(["--code", str(code)] if code else [])]
 

@@ -19,9 +19,11 @@ class BakeParams:
     colour_source: Literal["network", "vertex"] = setting(
         "network", "network: the colour network at each texel's surface point, seen head-on; "
                    "vertex: the mesh's vertex colours, interpolated.")
-    max_atlas_faces: int = setting(50000, "Larger meshes are decimated to this before the atlas (xatlas crashed at 81k here).",
+    max_atlas_faces: int = setting(50000,
+                                   "Larger meshes are decimated to this before the atlas (xatlas crashed at 81k here).",
                                    minimum=1000, maximum=1_000_000)
-    atlas_timeout_s: float = runtime(300.0, "The atlas process is stopped after this long, and vertex colours are used.",
+    atlas_timeout_s: float = runtime(300.0,
+                                     "The atlas process is stopped after this long, and vertex colours are used.",
                                      minimum=1, maximum=86400)
     fill_unseen: bool = setting(True, "Colour surface no camera saw (an underside, inside a handle) from the nearest "
                                       "seen surface instead of the colour network's guess.")
@@ -42,7 +44,11 @@ class BakeStage(Stage):
         from PIL import Image
 
         from capture2mesh.mesh.bake import (
-            AtlasFailed, bake_texture, seen_colours_only, uv_atlas, vertex_colour_function,
+            AtlasFailed,
+            bake_texture,
+            seen_colours_only,
+            uv_atlas,
+            vertex_colour_function,
         )
         from capture2mesh.mesh.cleanup import repair_and_decimate
         from capture2mesh.mesh.visibility import fill_from_nearest_seen, seen_vertices

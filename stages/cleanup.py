@@ -96,7 +96,8 @@ class CleanupStage(Stage):
         transforms = json.loads(ctx.input("normalize", "transforms.json").read_text())
         cameras = np.array([np.asarray(frame["transform_matrix"])[:3, 3] for frame in transforms["frames"]])
         options = {"centre_radius": params.centre_radius, "ground_band": params.ground_band,
-                   "close_bottom": params.close_bottom, "camera_centres": cameras if params.floor_unseen_bottom else None}
+                   "close_bottom": params.close_bottom,
+                   "camera_centres": cameras if params.floor_unseen_bottom else None}
         if params.ground == "none":
             return (*isolate_object(raw, None, **options), {"ground": "none (cleanup.ground=none)"})
         normalization = json.loads(ctx.input("normalize", "normalization.json").read_text())

@@ -17,9 +17,12 @@ from capture2mesh.errors import StageFailed
 
 @dataclass(frozen=True)
 class ExportParams:
-    height_m: float = setting(0.0, "The object's measured height in metres (0: not measured).", minimum=0, maximum=1000)
-    width_m: float = setting(0.0, "The long side of its footprint in metres (0: not measured).", minimum=0, maximum=1000)
-    depth_m: float = setting(0.0, "The short side of its footprint in metres (0: not measured).", minimum=0, maximum=1000)
+    height_m: float = setting(0.0, "The object's measured height in metres (0: not measured).", minimum=0,
+                              maximum=1000)
+    width_m: float = setting(0.0, "The long side of its footprint in metres (0: not measured).", minimum=0,
+                             maximum=1000)
+    depth_m: float = setting(0.0, "The short side of its footprint in metres (0: not measured).", minimum=0,
+                             maximum=1000)
     default_size_m: float = setting(0.3, "Longest side in metres when neither a marker nor a measurement gives the "
                                          "size: a table-top object's.", minimum=0.001, maximum=1000)
 

@@ -29,7 +29,8 @@ class FramesParams:
                                     minimum=0, maximum=3600)
     blur_ratio: float = setting(0.35, "Reject a frame whose sharpness is below this fraction of the capture's median.",
                                 minimum=0, maximum=1)
-    duplicate_threshold: float = setting(1.0, "Mean grey-level difference (0–255) below which a frame repeats the previous one.",
+    duplicate_threshold: float = setting(1.0, "Mean grey-level difference (0–255) below which a frame repeats the "
+                                              "previous one.",
                                          minimum=0, maximum=255)
     dark: float = setting(20.0, "Mean grey level (0–255, of the pixels neither pure black nor white) below which a "
                                 "frame is underexposed.", minimum=0, maximum=254)

@@ -21,15 +21,19 @@ from capture2mesh.engine.report import Section, image_file
 @dataclass(frozen=True)
 class NormalizeParams:
     margin: float = setting(1.15, "Unit-sphere radius over the object's robust radius.", minimum=1, maximum=4)
-    look_at_fraction: float = setting(0.6, "Sparse points farther than this × camera distance from the look-at point are scenery.",
+    look_at_fraction: float = setting(0.6, "Sparse points farther than this × camera distance from the look-at point "
+                                           "are scenery.",
                                       minimum=0.05, maximum=10)
     min_track_length: int = setting(3, "Sparse points seen in fewer images are ignored.", minimum=2, maximum=1000)
-    use_given_sphere: bool = setting(True, "Keep the normalization a NeuS/DTU capture ships (its scale_mat) instead of computing one.")
+    use_given_sphere: bool = setting(True,
+                                     "Keep the normalization a NeuS/DTU capture ships (its scale_mat) instead of "
+                                     "computing one.")
 
 
 class NormalizeStage(Stage):
     name = "normalize"
-    version = "10"  # 6: camera coverage; 7: no support with points or cameras under it; 8: upright up; 9: no size; 10: shared K on top
+    # 6: camera coverage; 7: no support with points or cameras under it; 8: upright up; 9: no size; 10: shared K on top
+    version = "10"
     summary = "Centre, orient (z up) and scale the capture so the object fills the unit sphere."
     Params = NormalizeParams
     inputs = ("poses",)

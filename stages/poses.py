@@ -24,7 +24,8 @@ class PosesParams:
     exhaustive_below: int = setting(60, "Unordered image sets smaller than this are matched exhaustively.",
                                     minimum=0, maximum=100_000)
     max_features: int = setting(8192, "SIFT features per image at most.", minimum=256, maximum=65536)
-    domain_size_pooling: bool = setting(True, "DSP-SIFT: more matches on weakly textured objects, ~40 % slower extraction.")
+    domain_size_pooling: bool = setting(True,
+                                        "DSP-SIFT: more matches on weakly textured objects, ~40 % slower extraction.")
     min_pose_inliers: int = setting(15, "Feature inliers needed to register one more frame (COLMAP's default: 30).",
                                     minimum=4, maximum=10000)
     min_init_inliers: int = setting(50, "Inliers needed for the initial frame pair (COLMAP's default: 100).",

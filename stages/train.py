@@ -20,8 +20,8 @@ class TrainRuntime:
     """The stage's own parameters: where and how fast it runs, never what it trains."""
 
     device: Literal["auto", "cpu", "cuda"] = runtime("auto", "auto: CUDA when available, else the CPU.")
-    threads: int = runtime(0, "CPU threads for torch (0: the run's --threads, else all cores). Any count gives the same "
-                              "model (neural/repeatable.py).", minimum=0, maximum=1024)
+    threads: int = runtime(0, "CPU threads for torch (0: the run's --threads, else all cores). Any count gives the "
+                              "same model (neural/repeatable.py).", minimum=0, maximum=1024)
 
 
 TrainParams = flat_params("TrainParams", TrainConfig, __name__, extra=TrainRuntime)
@@ -96,7 +96,8 @@ class TrainStage(Stage):
             shutil.copytree(previews, ctx.output("previews"))
         else:
             ctx.output_dir("previews")
-        return {"device": device.type, "backend": backend, "color_precision": config.model.color_precision, "steps": result.steps, "seconds": result.seconds,
+        return {"device": device.type, "backend": backend, "color_precision": config.model.color_precision,
+                "steps": result.steps, "seconds": result.seconds,
                 "samples_per_second": result.samples_per_second, "psnr_holdout": result.psnr_holdout,
                 "holdout_views": result.holdout_views, "inv_s": round(result.inv_s, 2),
                 "color_fraction": result.color_fraction,

@@ -113,8 +113,8 @@ def test_pipelines_lists_presets_with_parameters():
 
 
 def test_stage_failure_exits_1_and_names_the_log(tmp_path, monkeypatch):
-    from capture2mesh.errors import StageFailed
     import capture2mesh.cli.running as running
+    from capture2mesh.errors import StageFailed
 
     def failing(*args, **kwargs):
         raise StageFailed("Stage 'frames' failed: boom.", "Details are in /x/log.txt.")

@@ -15,7 +15,8 @@ from pathlib import Path
 import pytest
 
 REPOSITORY = Path(__file__).resolve().parents[1]
-SOURCE_FOLDERS = {"capture2mesh": "capture2mesh", "stages": "capture2mesh/stages", "pipelines": "capture2mesh/pipelines"}
+SOURCE_FOLDERS = {"capture2mesh": "capture2mesh", "stages": "capture2mesh/stages",
+                  "pipelines": "capture2mesh/pipelines"}
 TINY = ["--set", "train.steps=60", "--set", "train.rays_per_step=128", "--set", "train.image_max_side=120",
         "--set", "extract.resolution=48"]
 pytestmark = pytest.mark.slow

@@ -16,6 +16,7 @@ import numpy as np
 from capture2mesh.cameras import OPENCV_TO_OPENGL as OPENGL_TO_OPENCV  # its own inverse
 from capture2mesh.errors import InputError
 
+
 @dataclass
 class PosedImage:
     path: Path

@@ -8,7 +8,8 @@
 3. Ground: a RANSAC plane through the sparse points, within 20° of that up, below the centre,
    refined by least squares on its inliers, with few points under it beyond its own fit's noise
    (else it is part of the object — a base's top, a step, a ledge — and the support is sought
-   under it), and no camera under it (else the capture has no support: filmed from below too). Where it is wide enough its normal becomes up: gravity for an object on a support.
+   under it), and no camera under it (else the capture has no support: filmed from below too).
+   Where it is wide enough its normal becomes up: gravity for an object on a support.
    An orbit need not be level (the example's, its elevation swinging between 20° and 35°, has
    its plane 3.4–4.1° off the vertical), and a tilted up tilts the export and the ground cut.
 4. Object: sparse points above the ground inside the look-at region; centre and radius from their

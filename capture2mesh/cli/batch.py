@@ -16,14 +16,18 @@ from capture2mesh.errors import InputError, StageFailed
 @guarded
 def batch(
     ctx: typer.Context,
-    folder: Path = typer.Argument(..., help="A folder of captures: videos, image folders, transforms.json or NeuS folders."),
+    folder: Path = typer.Argument(..., help="A folder of captures: videos, image folders, transforms.json or NeuS "
+                                            "folders."),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder: <name>.glb per capture, batch.json, work/."),
-    preset: Optional[str] = typer.Option(None, "--preset", "-p", help="Pipeline preset [default: full with a GPU, else preview]."),
-    set_: List[str] = typer.Option([], "--set", help="Override a parameter for every capture: STAGE.PARAM=VALUE (repeatable)."),
+    preset: Optional[str] = typer.Option(None, "--preset", "-p",
+                                         help="Pipeline preset [default: full with a GPU, else preview]."),
+    set_: List[str] = typer.Option([], "--set",
+                                   help="Override a parameter for every capture: STAGE.PARAM=VALUE (repeatable)."),
     jobs: int = typer.Option(1, "--jobs", "-j", help="Captures processed at the same time."),
     threads: int = typer.Option(0, "--threads", help="Threads per job [default: this machine's cores / jobs]."),
     executor: str = typer.Option("local", "--executor", help="'local' (child processes here) or 'ray' (Ray tasks)."),
-    address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address (e.g. 'auto'); default: a local Ray instance."),
+    address: Optional[str] = typer.Option(None, "--address",
+                                          help="Ray cluster address (e.g. 'auto'); default: a local Ray instance."),
     formats: str = typer.Option("glb,usdz", "--formats", help="Comma-separated product formats to write per capture."),
     marker_size: Optional[float] = MARKER_SIZE,
 ) -> None:

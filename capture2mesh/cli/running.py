@@ -13,7 +13,15 @@ from rich.table import Table
 
 from capture2mesh import writable
 from capture2mesh.cli.app import (
-    DEPTH, HEIGHT, MARKER_SIZE, WIDTH, Session, choose_preset, guarded, output_targets, size_overrides,
+    DEPTH,
+    HEIGHT,
+    MARKER_SIZE,
+    WIDTH,
+    Session,
+    choose_preset,
+    guarded,
+    output_targets,
+    size_overrides,
 )
 from capture2mesh.engine import params as params_mod
 from capture2mesh.engine.context import progress_text
@@ -55,16 +63,28 @@ def _on_stage(session: Session, summary: Optional[Path], header: dict) -> Callab
 def run(
     ctx: typer.Context,
     input: Path = typer.Argument(..., help="A video (mp4/mov) or a folder of images."),
-    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Where to write the result; the suffix picks the format."),
-    work: Optional[Path] = typer.Option(None, "--work", "-w", help="Work directory with the stage cache [default: ./capture2mesh-work/<input name>]."),
-    preset: Optional[str] = typer.Option(None, "--preset", "-p", help="Pipeline preset [default: full with a GPU, else preview]."),
+    out: Optional[Path] = typer.Option(None, "--out", "-o",
+                                       help="Where to write the result; the suffix picks the format."),
+    work: Optional[Path] = typer.Option(None, "--work", "-w",
+                                        help="Work directory with the stage cache [default: ./capture2mesh-work/<input "
+                                             "name>]."),
+    preset: Optional[str] = typer.Option(None, "--preset", "-p",
+                                         help="Pipeline preset [default: full with a GPU, else preview]."),
     set_: List[str] = typer.Option([], "--set", help="Override a parameter: STAGE.PARAM=VALUE (repeatable)."),
     until: Optional[str] = typer.Option(None, "--until", help="Stop after this stage."),
     from_stage: Optional[str] = typer.Option(None, "--from", help="Recompute this stage and every stage after it."),
-    force: List[str] = typer.Option([], "--force", help="Recompute this stage (repeatable); later stages re-run only if its outputs changed."),
-    threads: int = typer.Option(0, "--threads", help="Threads per stage (0 = all cores). Not part of the cache key: neither the poses nor a CPU training depend on it."),
-    formats: Optional[str] = typer.Option(None, "--formats", help="Several formats at once, e.g. glb,usdz,ply,obj: written beside --out with those suffixes."),
-    summary: Optional[Path] = typer.Option(None, "--summary", help="Also write a JSON summary of this run (per stage: cached or ran, key, duration, figures)."),
+    force: List[str] = typer.Option([], "--force",
+                                    help="Recompute this stage (repeatable); later stages re-run only if its outputs "
+                                         "changed."),
+    threads: int = typer.Option(0, "--threads",
+                                help="Threads per stage (0 = all cores). Not part of the cache key: neither the poses "
+                                     "nor a CPU training depend on it."),
+    formats: Optional[str] = typer.Option(None, "--formats",
+                                          help="Several formats at once, e.g. glb,usdz,ply,obj: written beside --out "
+                                               "with those suffixes."),
+    summary: Optional[Path] = typer.Option(None, "--summary",
+                                           help="Also write a JSON summary of this run (per stage: cached or ran, key, "
+                                                "duration, figures)."),
     height: Optional[float] = HEIGHT,
     width: Optional[float] = WIDTH,
     depth: Optional[float] = DEPTH,
@@ -152,8 +172,9 @@ def status(
     rows = stage_status(work, configured, record)
     stage_types = {item.name: item.stage for item in configured}
     if as_json:
+        report = str(work / REPORT) if (work / REPORT).exists() else None
         typer.echo(json.dumps({"workdir": str(work), "preset": record.preset, "source": record.source,
-                               "stages": rows, "report": str(work / REPORT) if (work / REPORT).exists() else None}, indent=2, default=str))
+                               "stages": rows, "report": report}, indent=2, default=str))
         return
     table = Table(title=f"{work} (preset {record.preset})")
     for column in ("stage", "state", "key", "duration", "peak MB", "figures"):

@@ -24,7 +24,9 @@ def example(
     width: int = typer.Option(320, help="Frame width in pixels."),
     height: int = typer.Option(240, help="Frame height in pixels."),
     seed: int = typer.Option(0, help="Random seed (same seed, same capture)."),
-    mesh: Optional[Path] = typer.Option(None, help="A textured mesh (OBJ/PLY/GLB) to render instead of the procedural object."),
+    mesh: Optional[Path] = typer.Option(None,
+                                        help="A textured mesh (OBJ/PLY/GLB) to render instead of the procedural "
+                                             "object."),
     mesh_up: str = typer.Option("y", help="The mesh file's up axis: y (glTF, most OBJ exports) or z (many scans)."),
     supersample: int = typer.Option(2, help="Antialiasing: rays per pixel along each axis."),
     marker_size: float = typer.Option(0.0, "--marker-size", min=0.0, max=2.0,
@@ -71,7 +73,8 @@ def _check_marker(pattern: str, marker_id: int) -> None:
         raise InputError(f"Unknown marker pattern '{pattern}'.", f"Use one of: {', '.join(PATTERNS)}.")
     count = cv2.aruco.getPredefinedDictionary(PATTERNS[pattern]).bytesList.shape[0]
     if marker_id >= count:
-        raise InputError(f"Pattern {pattern} has ids 0 to {count - 1}, not {marker_id}.", "Choose an id in that range.")
+        raise InputError(f"Pattern {pattern} has ids 0 to {count - 1}, not {marker_id}.",
+                         "Choose an id in that range.")
 
 
 @guarded
@@ -102,11 +105,20 @@ def evaluate_mesh(
     ctx: typer.Context,
     mesh: Path = typer.Argument(..., help="The mesh to grade (PLY/OBJ/GLB); use the raw mesh for unmasked CD."),
     gt: Path = typer.Option(..., "--gt", help="Ground truth: a mesh or a point cloud (PLY)."),
-    cameras: Optional[Path] = typer.Option(None, "--cameras", help="cameras_sphere.npz or a NeuS/DTU folder: enables masked CD and Noise%."),
-    masks: Optional[Path] = typer.Option(None, "--masks", help="Mask folder, one per camera in name order [default: the folder's mask/]."),
-    space: str = typer.Option("unit", "--space", help="With --cameras: 'unit' (mesh in the normalized sphere, moved to world units by scale_mat, DTU layout) or 'world'."),
-    downsample: float = typer.Option(0.2, "--downsample", help="Sampling spacing (DTU: 0.2 mm; for unit-sphere scenes about 0.002)."),
-    max_dist: float = typer.Option(20.0, "--max-dist", help="Distances beyond this are dropped, not clamped (DTU: 20 mm; unit scenes about 0.2)."),
+    cameras: Optional[Path] = typer.Option(None, "--cameras",
+                                           help="cameras_sphere.npz or a NeuS/DTU folder: enables masked CD and "
+                                                "Noise%."),
+    masks: Optional[Path] = typer.Option(None, "--masks",
+                                         help="Mask folder, one per camera in name order [default: the folder's "
+                                              "mask/]."),
+    space: str = typer.Option("unit", "--space",
+                              help="With --cameras: 'unit' (mesh in the normalized sphere, moved to world units by "
+                                   "scale_mat, DTU layout) or 'world'."),
+    downsample: float = typer.Option(0.2, "--downsample",
+                                     help="Sampling spacing (DTU: 0.2 mm; for unit-sphere scenes about 0.002)."),
+    max_dist: float = typer.Option(20.0, "--max-dist",
+                                   help="Distances beyond this are dropped, not clamped (DTU: 20 mm; unit scenes about "
+                                        "0.2)."),
     tau: float = typer.Option(1.0, "--tau", help="F-score threshold, in the same units."),
     dilation: int = typer.Option(12, "--dilation", help="Mask dilation in pixels before culling."),
     as_json: bool = typer.Option(False, "--json", help="Print machine-readable JSON."),
@@ -131,7 +143,8 @@ def evaluate_mesh(
         masked = report.get("masked") or {}
         table.add_row(key, f"{report['unmasked'][key]:.4f}", f"{masked[key]:.4f}" if key in masked else "")
     if "noise_percent" in report:
-        table.add_row("Noise% (faces / area)", f"{report['noise_percent']:.2f} / {report['noise_percent_area']:.2f}", "")
+        table.add_row("Noise% (faces / area)", f"{report['noise_percent']:.2f} / {report['noise_percent_area']:.2f}",
+                      "")
     session.console.print(table)
 
 
@@ -139,7 +152,9 @@ def evaluate_mesh(
 def psnr(
     ctx: typer.Context,
     work: Path = typer.Option(..., "--work", "-w", help="Work directory of a run that finished training."),
-    masks: Optional[Path] = typer.Option(None, "--masks", help="Masks by frame name, for the masked PSNR [default: the capture's own, if any]."),
+    masks: Optional[Path] = typer.Option(None, "--masks",
+                                         help="Masks by frame name, for the masked PSNR [default: the capture's own, "
+                                              "if any]."),
     max_side: int = typer.Option(160, "--max-side", help="Held-out frames are rendered at this longest side."),
     as_json: bool = typer.Option(False, "--json", help="Print machine-readable JSON."),
 ) -> None:
@@ -154,7 +169,8 @@ def psnr(
     if as_json:
         typer.echo(json.dumps(report, indent=2))
         return
-    masked = f", masked {report['psnr_masked']:.2f} dB over {report['masked_views']} views" if report["psnr_masked"] else ""
+    masked = (f", masked {report['psnr_masked']:.2f} dB over {report['masked_views']} views"
+              if report["psnr_masked"] else "")
     session.console.print(f"held-out PSNR {report['psnr']:.2f} dB over {report['held_out_views']} views{masked}",
                           highlight=False)
 

@@ -14,9 +14,13 @@ from typing import Iterator
 
 from rich.console import Console
 from rich.progress import (
-    BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn,
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
 )
-
 
 PROGRESS = "progress.json"
 """Written in the running stage's folder while a long step runs: what `status` shows of it."""

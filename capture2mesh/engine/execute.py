@@ -25,7 +25,14 @@ from capture2mesh.engine import params as params_mod
 from capture2mesh.engine.context import StageContext
 from capture2mesh.engine.lock import die_with_parent, share_with_child
 from capture2mesh.engine.manifest import (
-    FAILED, LOG, MANIFEST, RUNNING, SUCCESS, output_digests, read_json, write_json_atomic,
+    FAILED,
+    LOG,
+    MANIFEST,
+    RUNNING,
+    SUCCESS,
+    output_digests,
+    read_json,
+    write_json_atomic,
 )
 from capture2mesh.engine.stage import Stage
 from capture2mesh.errors import InputError, StageFailed, UserFacingError

@@ -28,9 +28,11 @@ window.addEventListener('load', () => {
 _STYLE = """<style>
 body { font-family: system-ui, sans-serif; margin: 2rem auto; max-width: 1100px; color: #222; }
 h1 { font-size: 1.5rem; } h2 { font-size: 1.15rem; border-bottom: 1px solid #ddd; padding-bottom: .2rem; }
-table { border-collapse: collapse; font-size: .9rem; } td, th { padding: .2rem .6rem; border-bottom: 1px solid #eee; text-align: left; }
+table { border-collapse: collapse; font-size: .9rem; }
+td, th { padding: .2rem .6rem; border-bottom: 1px solid #eee; text-align: left; }
 img { max-width: 100%; border: 1px solid #ddd; } img.broken { outline: 3px solid red; }
-.grid { display: flex; flex-wrap: wrap; gap: .5rem; } .grid figure { margin: 0; } figcaption { font-size: .8rem; color: #666; }
+.grid { display: flex; flex-wrap: wrap; gap: .5rem; } .grid figure { margin: 0; }
+figcaption { font-size: .8rem; color: #666; }
 .failed { color: #a00; }
 </style>"""
 

@@ -22,8 +22,7 @@ import numpy as np
 import trimesh
 
 from capture2mesh.capture.alignment import pose_errors
-from capture2mesh.evaluation.metrics import (chamfer, cull_by_visual_hull, projections_of, sample_surface,
-                                             seen_points)
+from capture2mesh.evaluation.metrics import chamfer, cull_by_visual_hull, projections_of, sample_surface, seen_points
 
 
 def _cameras_and_masks(capture: Path) -> tuple[list[np.ndarray], list[np.ndarray]]:

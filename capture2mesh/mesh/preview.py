@@ -34,7 +34,8 @@ def render_views(mesh: trimesh.Trimesh, size: int = 256, azimuths_deg=(30, 120, 
     views = []
     for azimuth in np.radians(azimuths_deg):
         elevation = np.radians(elevation_deg)
-        direction = np.array([np.cos(elevation) * np.sin(azimuth), np.sin(elevation), np.cos(elevation) * np.cos(azimuth)])
+        direction = np.array([np.cos(elevation) * np.sin(azimuth), np.sin(elevation),
+                              np.cos(elevation) * np.cos(azimuth)])
         eye = centre + direction * radius * 3.2
         rotation = _look_at(eye, centre, up)
         rays = camera_rays @ rotation.T

@@ -59,7 +59,8 @@ class FieldConfig:
                     "numerical (finite differences on 4 taps, the MLP run on each).")
     numerical_step: float = 0.0
     """Finite-difference step in unit-sphere units; 0: one finest grid cell (2 / max_resolution)."""
-    activation: Literal["relu", "softplus"] = setting("relu", "SDF-network activation (softplus for analytic gradients).")
+    activation: Literal["relu", "softplus"] = setting("relu",
+                                                      "SDF-network activation (softplus for analytic gradients).")
     """softplus(β=100) has smooth second derivatives (for an analytic eikonal's double backward);
     ReLU is cheaper and enough where the compiled kernels or numerical derivatives take ∇f."""
     initial_levels: int = 4
@@ -98,7 +99,8 @@ class HiNeusConfig:
     buffer_resolution: int = refinement(
         128, "Hi-NeuS grid-buffer resolution in cells per side (32, 64 or 128): the pseudo-surface L_geo pulls "
              "towards is this fine.", minimum=8, maximum=512)
-    refresh_every: int = refinement(10, "Steps accumulated before the buffer is refreshed.", minimum=1, maximum=100_000)
+    refresh_every: int = refinement(10, "Steps accumulated before the buffer is refreshed.", minimum=1,
+                                    maximum=100_000)
     """Eq. 6's window: each refresh averages the weights of about this many steps' rays."""
     buffer_average: Literal["rays", "samples"] = refinement(
         "samples", "What divides a buffer cell's summed weight (eq. 6's n_i): samples (its samples) or rays "

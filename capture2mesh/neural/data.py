@@ -14,6 +14,7 @@ from capture2mesh.cameras import OPENCV_TO_OPENGL as OPENGL_TO_OPENCV  # its own
 from capture2mesh.errors import StageFailed
 from capture2mesh.neural.rendering import sphere_interval
 
+
 @dataclass
 class View:
     name: str
@@ -67,7 +68,8 @@ class RayBank:
         self.crossing, self.missing = crossing.nonzero().squeeze(1), (~crossing).nonzero().squeeze(1)
         if len(self.crossing) == 0:
             raise StageFailed("No camera ray crosses the unit sphere the capture was normalized into.",
-                              "Check the normalize stage's output (transforms.json): the cameras should face its centre.")
+                              "Check the normalize stage's output (transforms.json): the cameras should face its "
+                              "centre.")
         self.misses_per_crossing = len(self.missing) / len(self.crossing)
 
     def sample(self, count: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -49,7 +49,8 @@ class SDFField(nn.Module):
             encoded = torch.cat([x, self.encoding(((x + 1) / 2).clamp(0, 1 - 1e-6))], dim=-1)
         else:
             encoded = self.encoding(x)
-        out = relu_mlp(self.net, encoded, self.config.grid.native)  # compiled where it can be: coarse samples, extraction
+        out = relu_mlp(self.net, encoded,
+                       self.config.grid.native)  # compiled where it can be: coarse samples, extraction
         sdf = out[:, 0] + x.norm(dim=-1) - self.config.init_radius
         return sdf, out[:, 1:]
 
@@ -68,7 +69,8 @@ class SDFField(nn.Module):
         gradient = self.with_gradient(fixed, create_graph=False)[2]
         return self.sdf(fixed) + ((x - fixed) * gradient).sum(-1)
 
-    def with_gradient(self, x: torch.Tensor, create_graph: bool = True) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def with_gradient(self, x: torch.Tensor, create_graph: bool = True) -> tuple[torch.Tensor, torch.Tensor,
+                                                                                 torch.Tensor]:
         """SDF, feature and ∇f; `create_graph` keeps ∇f differentiable (for the eikonal term)."""
         sdf, feature, gradient, _ = self.with_derivatives(x, create_graph)
         return sdf, feature, gradient

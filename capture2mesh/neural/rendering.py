@@ -173,7 +173,8 @@ def _sample_colors(fields: Fields, points, directions, gradients, features, weig
     samples_per_ray = len(points) // max(len(directions), 1)
     view = fields.color.view_encoding(directions)
     index = (weights > min_weight).nonzero().squeeze(1) if min_weight > 0 else None
-    ray = torch.arange(len(points), device=points.device) // samples_per_ray if index is None else index // samples_per_ray
+    ray = torch.arange(len(points),
+                       device=points.device) // samples_per_ray if index is None else index // samples_per_ray
     if index is not None:
         points, gradients, features = points[index], gradients[index], features[index]
     normals = gradients / gradients.norm(dim=-1, keepdim=True).clamp_min(1e-6)

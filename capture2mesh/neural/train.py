@@ -162,7 +162,8 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
     if preview:
         final = load_held_out(capture, held_out[:1], config.final_preview_max_side, device)[0]
         save_normal_map(resume_dir / "previews" / "final.png", normal_map(fields, final, config.render))
-    psnr = evaluate_psnr(fields, load_held_out(capture, held_out, config.psnr_max_side, device), config) if held_out else None
+    psnr = evaluate_psnr(fields, load_held_out(capture, held_out, config.psnr_max_side, device),
+                         config) if held_out else None
     return fields, TrainResult(
         config.steps, round(seconds, 2),
         round(steps_run * config.rays_per_step * samples_per_ray / max(seconds, 1e-9), 1),

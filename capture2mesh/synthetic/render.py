@@ -21,6 +21,7 @@ import trimesh
 from capture2mesh.cameras import OPENCV_TO_OPENGL
 from capture2mesh.synthetic.scene import ScenePart, build_scene, load_user_mesh, procedural_object_mesh
 
+
 @dataclass
 class ExampleSpec:
     frames: int = 60

@@ -147,4 +147,5 @@ def test_a_lost_node_is_recorded_by_its_id_and_the_first_sentence_of_rays_messag
 
     lost = executors._lost_node(NodeDiedError("Task failed because the node it was running on is dead. Node IP: "
                                               "127.0.0.1, node ID: 20ba48c1. This can happen if the node was …"))
-    assert lost == {"node": "20ba48c1", "error": "NodeDiedError: Task failed because the node it was running on is dead"}
+    assert lost == {"node": "20ba48c1",
+                    "error": "NodeDiedError: Task failed because the node it was running on is dead"}

@@ -1,11 +1,11 @@
 from __future__ import annotations
 
-import numpy as np
-
-from capture2mesh.capture.alignment import rotation_angle_deg, similarity
 import functools
 
+import numpy as np
+
 from capture2mesh.capture import normalize
+from capture2mesh.capture.alignment import rotation_angle_deg, similarity
 from capture2mesh.capture.normalize import closest_point_to_axes, orbit_up, rotation_to_z
 from stages.normalize import NormalizeParams
 

@@ -29,7 +29,8 @@ pytestmark = pytest.mark.skipif(NPM is None or NODE is None, reason="npm and nod
 def validate():
     if not (FOLDER / "node_modules" / "gltf-validator").is_dir():
         FOLDER.mkdir(parents=True, exist_ok=True)
-        installed = subprocess.run([NPM, "install", "--silent", "--prefix", str(FOLDER), "gltf-validator@2.0.0-dev.3.10"],
+        installed = subprocess.run([NPM, "install", "--silent", "--prefix", str(FOLDER),
+                                    "gltf-validator@2.0.0-dev.3.10"],
                                    capture_output=True, text=True, timeout=300, check=False)
         if installed.returncode != 0:
             pytest.skip(f"npm could not install gltf-validator: {installed.stderr[-500:]}")

@@ -11,8 +11,6 @@ import zipfile
 import numpy as np
 import pytest
 import trimesh
-from capture2mesh.stages.bake import BakeParams, BakeStage
-from capture2mesh.stages.export import ExportParams, ExportStage
 from rich.console import Console
 
 from capture2mesh.engine.context import StageContext
@@ -23,6 +21,8 @@ from capture2mesh.mesh.bake import (
     uv_atlas,
     vertex_colour_function,
 )
+from capture2mesh.stages.bake import BakeParams, BakeStage
+from capture2mesh.stages.export import ExportParams, ExportStage
 from tests.helpers import glb_vertex_colours
 
 

@@ -1,20 +1,20 @@
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 import trimesh
 
-import functools
-
 from capture2mesh.mesh import cleanup
 from capture2mesh.mesh.cleanup import DETAIL_BUDGETS, find_floor, open_edges, repair_and_decimate
+from capture2mesh.mesh.export import srgb_to_linear, to_export_frame, unit_normals, write
 from stages.cleanup import CleanupParams
+from tests.helpers import glb_vertex_colours
 
 _STAGE = CleanupParams()
 isolate_object = functools.partial(cleanup.isolate_object, centre_radius=_STAGE.centre_radius,
                                    ground_band=_STAGE.ground_band, close_bottom=_STAGE.close_bottom)
-from capture2mesh.mesh.export import srgb_to_linear, to_export_frame, unit_normals, write
-from tests.helpers import glb_vertex_colours
 
 
 def coloured_sphere(subdivisions=6, radius=0.4, centre=(0, 0, 0.1)) -> trimesh.Trimesh:

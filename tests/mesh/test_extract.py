@@ -27,5 +27,6 @@ def test_extracted_surface_lies_on_the_zero_level_set_with_outward_normals():
     mesh, _ = extract_mesh(torus_and_sphere, resolution=97, block=8)
     assert np.abs(torus_and_sphere(mesh.vertices.astype(np.float32))).max() < 2 / 96
     outward = mesh.vertices + 0.01 * mesh.vertex_normals
-    assert (torus_and_sphere(outward.astype(np.float32)) > torus_and_sphere(mesh.vertices.astype(np.float32))).mean() > 0.99
+    inside_out = torus_and_sphere(outward.astype(np.float32)) > torus_and_sphere(mesh.vertices.astype(np.float32))
+    assert inside_out.mean() > 0.99
     assert len(mesh.split(only_watertight=False)) == 2

@@ -30,9 +30,10 @@ def test_freed_tensors_are_reused_without_new_page_faults_then_given_back():
     pages = BLOCKS * BLOCK_MB * 2 ** 20 / resource.getpagesize()
     with retain_freed_memory(torch.device("cpu")) as applied:
         assert applied
-        faults = [_touch_and_free() for _ in range(5)]  # the first rounds fault the heap in (here: 100, 100, 17, 0, 0 %)
-        # Without the tuning every round faults all its pages in. With it, a later round faults none, though under the
-        # suite's memory use the kernel once reclaimed a third of one round's kept pages: so the least of the later rounds.
+        faults = [_touch_and_free() for _ in range(5)]  # the first rounds fault the heap in
+        # Without the tuning every round faults all its pages in. With it, a later round faults none, though under
+        # the suite's memory use the kernel may reclaim part of one round's kept pages: so the least of the later
+        # rounds.
         assert min(faults[2:]) < 0.1 * pages, f"{faults} page faults per round of {pages:.0f} pages freed and kept"
         kept = _resident_mb()
     given_back = _resident_mb()

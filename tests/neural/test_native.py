@@ -45,7 +45,8 @@ def test_the_compiled_jacobian_and_its_table_gradient_match_autograd():
     reference_jacobian = torch.stack([torch.autograd.grad(reference[:, w].sum(), reference_x, create_graph=True)[0]
                                       for w in range(encoding.output_dim)], 1)  # N × W × 3
     reference_share = (reference_jacobian * s[..., None]).sum(1)
-    loss = (reference * up_encoded).sum() + (reference_jacobian * up_jacobian).sum() + (reference_share * up_share).sum()
+    loss = ((reference * up_encoded).sum() + (reference_jacobian * up_jacobian).sum()
+            + (reference_share * up_share).sum())
     reference_grad = torch.autograd.grad(loss, encoding.table)[0]
 
     encoded, jacobian = encoding.with_jacobian(x)
@@ -58,7 +59,8 @@ def test_the_compiled_jacobian_and_its_table_gradient_match_autograd():
         (encoded * up_encoded).sum() + (jacobian * up_jacobian).sum() + (share * up_share).sum(),
         [encoding.table, s_compiled])
     torch.testing.assert_close(grad_table, reference_grad, atol=1e-3, rtol=1e-4)
-    torch.testing.assert_close(grad_s, (reference_jacobian * up_share[:, None, :]).sum(-1).detach(), atol=1e-3, rtol=1e-4)
+    torch.testing.assert_close(grad_s, (reference_jacobian * up_share[:, None, :]).sum(-1).detach(), atol=1e-3,
+                               rtol=1e-4)
 
 
 def test_positions_that_need_gradients_take_the_pytorch_path():
@@ -98,7 +100,8 @@ def test_numerical_derivatives_of_the_initial_sphere(laplacian):
 
 
 def test_numerical_gradient_trains_the_grid_through_the_eikonal_term():
-    field = SDFField(FieldConfig(gradient="numerical", activation="relu", grid=GridConfig(levels=4, log2_table=12, max_resolution=64)))
+    field = SDFField(FieldConfig(gradient="numerical", activation="relu",
+                                 grid=GridConfig(levels=4, log2_table=12, max_resolution=64)))
     _, _, gradient, _ = field.with_derivatives(torch.rand(256, 3) - 0.5)
     ((gradient.norm(dim=-1) - 1) ** 2).mean().backward()
     assert field.encoding.table.grad is not None and field.encoding.table.grad.abs().sum() > 0

@@ -141,7 +141,8 @@ def test_the_sampler_draws_from_the_valid_cells_above_the_contrast_threshold():
     assert 0 < int(expected.sum()) < int(state.valid.sum())
     assert torch.equal(sampler.support, expected)
     assert torch.equal(sampler.cells, expected.nonzero().squeeze(1))
-    rebuilt = hi_neus.TargetSampler(hi_neus.BufferState(state.weights, state.sdf, state.valid), 16, 1.0)  # as from a checkpoint
+    rebuilt = hi_neus.TargetSampler(hi_neus.BufferState(state.weights, state.sdf, state.valid), 16,
+                                    1.0)  # as from a checkpoint
     assert torch.equal(rebuilt.cdf, sampler.cdf)
 
 
@@ -180,7 +181,8 @@ def test_targets_go_onto_the_surface_by_at_most_the_shift():
     near = direction * (0.5 + torch.linspace(-0.02, 0.02, 300)[:, None])  # within a cell of 1/32
     assert torch.allclose(hi_neus.onto_surface(field, near, 1 / 32).norm(dim=-1), torch.full((300,), 0.5), atol=1e-5)
     far = direction * 0.7  # farther than the shift allows: moved by the shift only
-    assert torch.allclose(hi_neus.onto_surface(field, far, 1 / 32).norm(dim=-1), torch.full((300,), 0.7 - 1 / 32), atol=1e-5)
+    assert torch.allclose(hi_neus.onto_surface(field, far, 1 / 32).norm(dim=-1), torch.full((300,), 0.7 - 1 / 32),
+                          atol=1e-5)
 
 
 def test_fields_move_to_a_device_as_one_module():
@@ -198,7 +200,9 @@ def test_queries_are_any_ray_samples_or_drawn_by_weight():
     anywhere = hi_neus.pick_queries(weights, sdf, HiNeusConfig(geo_queries="samples", geo_points=500), generator)
     assert (by_weight == 7).float().mean() > 0.95
     assert (anywhere == 7).sum() < 10 and len(anywhere.unique()) > 300  # unseen places get queries too
-    banded = hi_neus.pick_queries(weights, sdf, HiNeusConfig(geo_queries="samples", geo_points=500, geo_band=2, buffer_resolution=64),
+    banded = hi_neus.pick_queries(weights, sdf,
+                                  HiNeusConfig(geo_queries="samples", geo_points=500, geo_band=2,
+                                               buffer_resolution=64),
                                     generator)
     assert (sdf[banded].abs() < 2 * 2 / 64).all() and len(banded.unique()) > 40  # within two cells of 1/32, all of them
     nowhere = hi_neus.pick_queries(weights, sdf + 9, HiNeusConfig(geo_points=50, geo_band=2), generator)
@@ -224,7 +228,8 @@ def test_the_margin_leaves_points_near_the_pseudo_surface_to_the_photometric_los
     half_a_cell_out = sphere * (0.5 + 0.5 * cell)
     three_cells_out = sphere * (0.5 + 3 * cell)
     config = replace(PAPER, geo_margin=1.0)
-    near, terms = hi_neus.geometric_loss(field, queries, sdf, gradient, half_a_cell_out, state, state.valid, 64, config)
+    near, terms = hi_neus.geometric_loss(field, queries, sdf, gradient, half_a_cell_out, state, state.valid, 64,
+                                         config)
     far, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, three_cells_out, state, state.valid, 64, config)
     unhinged, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, half_a_cell_out, state, state.valid, 64, PAPER)
     assert terms["cd"] == 0.0 < unhinged.item()
@@ -321,7 +326,8 @@ def test_a_bfloat16_colour_network_gives_the_float32_colours_to_a_fraction_of_a_
 def test_a_one_sided_chamfer_lets_no_target_drag_points_to_itself():
     field, sphere, queries, sdf, gradient, state = _pulled_onto_an_exact_sphere(2000)
     targets = torch.cat([sphere * 0.5, torch.tensor([[0.0, 0.0, 0.95]])])  # the sphere, and one far target
-    both, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, targets, state, state.valid, 64, replace(PAPER, w_global=0.0))
+    both, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, targets, state, state.valid, 64,
+                                     replace(PAPER, w_global=0.0))
     one_sided, _ = hi_neus.geometric_loss(field, queries, sdf, gradient, targets, state, state.valid, 64,
                                           replace(PAPER, w_global=0.0, geo_reverse=0.0))
     assert one_sided.item() < 1e-6 < both.item()  # only the far target's pull on the nearest point counted
@@ -336,7 +342,8 @@ def test_the_background_takes_one_direction_per_ray_as_the_same_direction_per_po
     per_point = fields.background(points.reshape(-1, 3), directions[:, None].expand(50, 7, 3).reshape(-1, 3))
     for mine, theirs in zip(per_ray, per_point):  # density, colour
         torch.testing.assert_close(mine, theirs)
-    assert per_ray[1][:7].std(0).max() > 0 and (per_point[1][0] != per_point[1][7]).any()  # varies along and across rays
+    # varies along and across rays
+    assert per_ray[1][:7].std(0).max() > 0 and (per_point[1][0] != per_point[1][7]).any()
 
 
 def test_colours_are_skipped_only_where_a_sample_adds_almost_nothing():

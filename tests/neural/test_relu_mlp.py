@@ -57,7 +57,8 @@ def test_the_compiled_node_repeats_itself_to_the_bit_on_any_thread_count_and_ski
         for count in (1, 1, 2, 3):  # the weight gradients' partial sums must not follow the threads
             torch.set_num_threads(count)
             out, slope = relu_mlp_with_slope(net, z)
-            runs.append(torch.autograd.grad((out.square().sum() + slope.square().sum()) / len(z), list(net.parameters())))
+            runs.append(torch.autograd.grad((out.square().sum() + slope.square().sum()) / len(z),
+                                            list(net.parameters())))
     finally:
         torch.set_num_threads(threads)
     for other in runs[1:]:

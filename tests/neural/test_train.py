@@ -182,7 +182,8 @@ def test_targets_are_drawn_in_their_own_number_or_as_many_as_the_pulled_points(u
                         lambda sampler, count, generator: drawn.append(count) or original(sampler, count, generator))
     for folder in ("own", "same"):
         (tmp_path / folder).mkdir()
-    train(unit_capture, tmp_path / "own", replace(TINY, hi_neus=replace(TINY.hi_neus, geo_targets=256)), torch.device("cpu"))
+    train(unit_capture, tmp_path / "own", replace(TINY, hi_neus=replace(TINY.hi_neus, geo_targets=256)),
+          torch.device("cpu"))
     own, drawn[:] = list(drawn), []
     train(unit_capture, tmp_path / "same", TINY, torch.device("cpu"))
     assert own and set(own) == {256}
@@ -197,7 +198,9 @@ def test_the_inv_s_floor_holds_the_variance_to_its_rising_schedule(unit_capture,
     for row in result.history:
         assert row["inv_s"] >= 0.999 * inv_s_floor_at(row["step"] - 1, config, 20.0)  # read before its own step
     assert result.inv_s == pytest.approx(400.0, rel=1e-3)  # free, a few steps leave it near its initial 20
-    assert inv_s_floor_at(0, config, 20.0) == pytest.approx(20.0) and inv_s_floor_at(3, config, 20.0) == pytest.approx(89.44, rel=1e-3)
+    assert inv_s_floor_at(0, config, 20.0) == pytest.approx(20.0) and inv_s_floor_at(3, config,
+                                                                                     20.0) == pytest.approx(89.44,
+                                                                                                            rel=1e-3)
 
 
 def test_a_diverged_training_says_which_rerun_helps(unit_capture, tmp_path, monkeypatch):

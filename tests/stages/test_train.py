@@ -6,7 +6,8 @@ from stages.train import TrainParams, train_config
 
 def test_the_stages_hi_neus_parameters_reach_the_library_config():
     params = TrainParams(hi_neus=True, buffer_resolution=32, refresh_every=7, geo_start=11, w_geo=0.5,
-                         geo_queries="weights", geo_margin=2.0, geo_contrast=0.5, geo_points=77, w_surf=0.3, w_global=0.4,
+                         geo_queries="weights", geo_margin=2.0, geo_contrast=0.5, geo_points=77, w_surf=0.3,
+                         w_global=0.4,
                          geo_reverse=0.5, geo_solid=3.0)
     config = train_config(params).hi_neus
     assert (config.buffer_resolution, config.refresh_every, config.geo_start) == (32, 7, 11)
@@ -25,11 +26,13 @@ def test_auto_colour_precision_is_bfloat16_only_where_the_device_runs_it_nativel
     assert train_config(auto, native_bfloat16=True).model.color_precision == "bfloat16"
     assert train_config(auto, native_bfloat16=False).model.color_precision == "float32"
     assert train_config(TrainParams(), native_bfloat16=True).model.color_precision == "float32"  # the default
-    assert train_config(TrainParams(color_precision="float32"), native_bfloat16=True).model.color_precision == "float32"
+    assert train_config(TrainParams(color_precision="float32"),
+                        native_bfloat16=True).model.color_precision == "float32"
 
 
 def test_the_plain_backbone_reads_no_hi_neus_setting_and_keys_none():
-    plain, other = TrainParams(hi_neus=False), TrainParams(hi_neus=False, buffer_resolution=64, w_geo=0.5, geo_margin=2.0)
+    plain, other = TrainParams(hi_neus=False), TrainParams(hi_neus=False, buffer_resolution=64, w_geo=0.5,
+                                                           geo_margin=2.0)
     assert cache_relevant(plain) == cache_relevant(other)  # one cached baseline whatever the refinement's settings
     assert train_config(plain) == train_config(other) and not train_config(plain).hi_neus.enabled
     assert "buffer_resolution" not in cache_relevant(plain) and "seed" in cache_relevant(plain)

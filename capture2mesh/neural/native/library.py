@@ -52,7 +52,7 @@ def _cpu_identity() -> bytes:
     """What -march=native compiles for: the CPU's model and feature flags (Linux), else its name."""
     try:
         lines = Path("/proc/cpuinfo").read_text().splitlines()
-        return "".join(sorted({l for l in lines if l.startswith(("model name", "flags"))})).encode()
+        return "".join(sorted({line for line in lines if line.startswith(("model name", "flags"))})).encode()
     except OSError:
         return platform.processor().encode()
 
@@ -137,7 +137,8 @@ class Kernels:
     def __init__(self, library: ctypes.CDLL):
         self._library = library
         pointer, size, count = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
-        layout = [pointer, size, pointer, count, count, pointer, pointer, pointer, pointer]  # x, n, table, F, L, levels
+        layout = [pointer, size, pointer, count, count, pointer, pointer, pointer,
+                  pointer]  # x, n, table, F, L, levels
         mlp = [pointer, size, count, count, count, pointer, pointer, pointer]  # z, n, I, H, O, W1, b1, W2
         signatures = {
             "grid_forward": (layout + [pointer, count], None),
@@ -210,7 +211,8 @@ class Kernels:
                                 grad: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Gradients of Σ grad · Jᵀ s in J (grad ⊗ s) and in s (J grad)."""
         grad_jacobian, grad_s = torch.empty_like(jacobian), torch.empty((len(s), s.shape[1]), dtype=torch.float32)
-        self._library.jacobian_apply_backward(_pointer(jacobian), _pointer(s), s.stride(0), _pointer(grad), len(jacobian),
+        self._library.jacobian_apply_backward(_pointer(jacobian), _pointer(s), s.stride(0), _pointer(grad),
+                                              len(jacobian),
                                               jacobian.shape[1], _pointer(grad_jacobian), _pointer(grad_s),
                                               torch.get_num_threads())
         return grad_jacobian, grad_s
