@@ -8,7 +8,7 @@ PIPELINE = mesh_pipeline(
     train={
         "steps": 20000, "rays_per_step": 4096, "grid_levels": 16, "grid_log2_table": 19,
         "grid_max_resolution": 2048, "coarse_samples": 64, "fine_samples": 64,
-        "background_samples": 32, "anneal_steps": 5000, "geo_start": 5000, "geo_reverse": 1.0,  # eq. 7 as written
+        "background_samples": 32, "anneal_steps": 5000, "geo_start": 5000, "geo_reverse": 1.0,  # eq. 6 as written
         "image_max_side": 1600,
         "gradient": "analytic", "activation": "softplus",  # the CUDA path: autograd, no CPU kernel
     },

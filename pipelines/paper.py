@@ -1,4 +1,4 @@
-"""paper: the preview preset's sizes with L_geo as eqs. 7–10 write it (PAPER_HI_NEUS)."""
+"""paper: the preview preset's sizes with L_geo as eqs. 6–10 write it (PAPER_HI_NEUS)."""
 
 from capture2mesh.neural.config import PAPER_HI_NEUS
 from capture2mesh.pipelines.common import mesh_pipeline

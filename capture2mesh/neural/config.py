@@ -88,7 +88,7 @@ class RenderConfig:
               "the surface is sharp that skips most samples.", minimum=0, maximum=1)
     """A skipped sample would add less than this to its pixel."""
     native: bool = True
-    """On the CPU, the rendering weights (cosine, eq. 3, eq. 1) and the eikonal term (eq. 11) from
+    """On the CPU, the rendering weights (cosine, eq. 3, eq. 1) and the eikonal term (eq. 9) from
     the compiled kernels (native/render.c); False runs the PyTorch path (same math, slower)."""
 
 
@@ -101,9 +101,9 @@ class HiNeusConfig:
              "towards is this fine.", minimum=8, maximum=512)
     refresh_every: int = refinement(10, "Steps accumulated before the buffer is refreshed.", minimum=1,
                                     maximum=100_000)
-    """Eq. 6's window: each refresh averages the weights of about this many steps' rays."""
+    """Eq. 5's window: each refresh averages the weights of about this many steps' rays."""
     buffer_average: Literal["rays", "samples"] = refinement(
-        "samples", "What divides a buffer cell's summed weight (eq. 6's n_i): samples (its samples) or rays "
+        "samples", "What divides a buffer cell's summed weight (eq. 5's n_i): samples (its samples) or rays "
                    "(the rays with samples in it, Alg. 1's ray hits).")
     """Per sample, a surface seen at a grazing angle weighs less, as each ray spreads its weight
     over many samples there (hi_neus.GridBuffer)."""
@@ -131,16 +131,16 @@ class HiNeusConfig:
         minimum=0, maximum=10_000_000)
     """The buffer stops too."""
     w_geo: float = refinement(
-        1.0, "L_geo weight (eq. 12), 0 to 10; the paper's 0.01–0.1 are for 300k steps, far more than a CPU "
+        1.0, "L_geo weight (eq. 11), 0 to 10; the paper's 0.01–0.1 are for 300k steps, far more than a CPU "
              "budget.", minimum=0, maximum=100)
     w_surf: float = refinement(
-        0.0, "Weight of L_surf (eq. 9: pulled points should have f = 0) inside L_geo; 0: off.", minimum=0, maximum=100)
+        0.0, "Weight of L_surf (eq. 8: pulled points should have f = 0) inside L_geo; 0: off.", minimum=0, maximum=100)
     w_global: float = refinement(
-        0.0, "Weight of L_global inside L_geo (eq. 8: the buffer's |f| should match the distance to the "
+        0.0, "Weight of L_global inside L_geo (eq. 7: the buffer's |f| should match the distance to the "
              "targets); 0: off.", minimum=0, maximum=100)
     geo_margin: float = refinement(
         1.0, "L_cd/L_global hinge in buffer cells: pulled points nearer the pseudo-surface than this are left "
-             "to the photometric loss (0: eqs. 7–8 as written).", minimum=0, maximum=100)
+             "to the photometric loss (0: eqs. 6–7 as written).", minimum=0, maximum=100)
     """The pseudo-surface is known only to a cell, so near it the photometric loss alone places the
     surface; only what lies farther (surfaces no view supports) is pulled. The hinge applies both
     ways: a target closer than this to its nearest pulled point costs nothing either."""
@@ -157,7 +157,7 @@ class HiNeusConfig:
     it; its cells carry no weight, so the support hinge pulls it up. With support, L_cd's reverse
     half counts nothing: targets lie in the support by construction."""
     geo_reverse: float = refinement(
-        0.0, "Weight of L_cd's target → pulled-point half (eq. 7: 1, bidirectional; 0: one-sided, each pulled "
+        0.0, "Weight of L_cd's target → pulled-point half (eq. 6: 1, bidirectional; 0: one-sided, each pulled "
              "point goes to its nearest target).", minimum=0, maximum=100)
     """One-sided, no target drags its nearest pulled point to itself, which, where few queries
     land on the object, would pull ground toward it."""
@@ -190,7 +190,7 @@ class TrainConfig:
     """A run whose inv_s sinks instead of rising keeps a fog-like density that meshes badly; the
     floor holds it to a sharpening surface."""
     warmup_steps: int = 100
-    w_eikonal: float = setting(0.1, "Eikonal loss weight (eq. 11).", minimum=0, maximum=100)
+    w_eikonal: float = setting(0.1, "Eikonal loss weight (eq. 9).", minimum=0, maximum=100)
     w_curvature: float = 5e-4
     """Mean |Δf| at the samples (Neuralangelo); used where the backbone gives Δf (neuralangelo)."""
     seed: int = setting(0, "Random seed.", minimum=0, maximum=2_147_483_647)
@@ -213,7 +213,7 @@ class TrainConfig:
 
 PAPER_HI_NEUS = {"w_geo": 0.01, "w_surf": 0.1, "w_global": 0.1, "geo_margin": 0.0, "geo_solid": 0.0,
                  "geo_reverse": 1.0, "buffer_resolution": 64}
-"""The refinement as eqs. 7–10 write it (flat setting names): L_cd both ways and unhinged, L_surf
+"""The refinement as eqs. 6–10 write it (flat setting names): L_cd both ways and unhinged, L_surf
 and L_global on, nothing spared, the paper's weight and buffer size (the `paper` preset)."""
 
 

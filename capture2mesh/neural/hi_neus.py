@@ -18,7 +18,7 @@ from capture2mesh.neural.repeatable import fixed_order_mean
 
 @dataclass
 class BufferState:
-    """A refreshed buffer: per-cell weight w_t and mean SDF f(x_t) (eq. 6)."""
+    """A refreshed buffer: per-cell weight w_t and mean SDF f(x_t) (eq. 5)."""
 
     weights: torch.Tensor  # R³
     sdf: torch.Tensor  # R³
@@ -41,7 +41,7 @@ class GridBuffer:
     """Accumulates Σ w, Σ f, sample hits and ray hits per cell of [−1, 1]³ (the compiled kernel on
     the CPU, which always counts ray hits; else index_add_, which counts them only for "rays").
 
-    `average` (HiNeusConfig.buffer_average) picks the n_i of eq. 6 that divides Σ w: "rays", the
+    `average` (HiNeusConfig.buffer_average) picks the n_i of eq. 5 that divides Σ w: "rays", the
     rays with samples in the cell (Alg. 1: "ray-grid intersection ... to get n hits"), so w_t is the
     mean share of a crossing ray's opacity the cell takes, whatever the sample density there; or
     "samples", the samples in the cell. A surface seen at a grazing angle spreads each ray's weight
@@ -220,7 +220,7 @@ def geometric_loss(field: SDFField, queries: torch.Tensor, sdf: torch.Tensor, gr
     if config.geo_solid > 0:  # a solid's unseen faces are left to the photometric and eikonal losses
         spared = within_solid(field, pulled.detach(), gradients.detach(), config.geo_solid * 2.0 / resolution)
         to_targets = torch.where(spared, torch.zeros_like(to_targets), to_targets)
-    loss_cd = 0.5 * (to_targets ** 2).mean()  # eq. 7, squared distances
+    loss_cd = 0.5 * (to_targets ** 2).mean()  # eq. 6, squared distances
     if config.geo_reverse:
         loss_cd = loss_cd + 0.5 * config.geo_reverse * (
             hinged(nearest(targets, pulled), targets, support, resolution, config) ** 2).mean()
@@ -234,9 +234,9 @@ def geometric_loss(field: SDFField, queries: torch.Tensor, sdf: torch.Tensor, gr
     loss_surf = loss_global = pulled.new_tensor(0.0)
     if keep.any():
         kept = pulled[keep]
-        if config.w_surf:  # eq. 9: surface points should have f = 0 (one more SDF evaluation)
+        if config.w_surf:  # eq. 8: surface points should have f = 0 (one more SDF evaluation)
             loss_surf = field.sdf_first_order(kept).abs().mean()
-        buffered = state.sdf[index[keep]].abs()  # eq. 8: |f(x_q')| read from the buffer
+        buffered = state.sdf[index[keep]].abs()  # eq. 7: |f(x_q')| read from the buffer
         loss_global = (buffered - to_targets[keep]).abs().mean()
     terms.update({"surf": loss_surf.item(), "global": loss_global.item()})
     return loss + config.w_surf * loss_surf + config.w_global * loss_global, terms
@@ -281,7 +281,7 @@ class Refinement:
 
     def refresh_if_due(self, step: int) -> None:
         """At the end of a window of `refresh_every` steps: the buffer's averages become the
-        targets' distribution (eq. 6), and a new window starts."""
+        targets' distribution (eq. 5), and a new window starts."""
         if (step + 1) % self.config.refresh_every == 0:
             self.previous = self.buffer.refresh()
             self.sampler = TargetSampler(self.previous, self.config.buffer_resolution, self.config.geo_contrast)

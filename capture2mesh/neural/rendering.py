@@ -75,7 +75,7 @@ def rendering_weights(sdf: torch.Tensor, gradients: torch.Tensor, directions: to
 
 
 def eikonal_loss(gradients: torch.Tensor, native: bool = True) -> torch.Tensor:
-    """Eq. 11: the mean of (|∇f| − 1)² over gradients … × 3; on the CPU one compiled pass each way
+    """Eq. 9: the mean of (|∇f| − 1)² over gradients … × 3; on the CPU one compiled pass each way
     (native/render.c) where it can."""
     flat = gradients.reshape(-1, 3)
     kernel = native_library.load() if native and flat.device.type == "cpu" and flat.dtype == torch.float32 else None

@@ -1,6 +1,6 @@
 """The training loop, top to bottom like NeuS's: sample rays, render, losses, step.
 
-    loss = L_rgb + w_eik · L_eik + w_geo · L_geo        (eq. 11–12; L_geo only with Hi-NeuS)
+    loss = L_rgb + w_eik · L_eik + w_geo · L_geo        (eq. 11; L_geo only with Hi-NeuS)
            + w_curv · mean |Δf|                           (Neuralangelo's curvature term, its backbone only)
 """
 
@@ -114,7 +114,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         out = render_rays(fields, origins, directions, config.render, anneal, generator)
 
         loss_rgb = (out.color - target).abs().mean()  # L1, as NeuS (eq. 2 uses L2; L1 is robuster)
-        loss_eik = eikonal_loss(out.gradients, config.render.native)  # eq. 11
+        loss_eik = eikonal_loss(out.gradients, config.render.native)  # eq. 9
         loss = loss_rgb + config.w_eikonal * loss_eik
         terms = {"rgb": loss_rgb.item(), "eikonal": loss_eik.item(), "color_fraction": out.color_fraction}
         if out.laplacian is not None and config.w_curvature > 0:
@@ -122,7 +122,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
             loss = loss + config.w_curvature * loss_curvature
             terms["curvature"] = loss_curvature.item()
 
-        if refinement is not None and refinement.running(step):  # Hi-NeuS: + w_geo · L_geo (eq. 12)
+        if refinement is not None and refinement.running(step):  # Hi-NeuS: + w_geo · L_geo (eq. 11)
             refinement.record(out)
             geo = refinement.loss(fields.sdf, out, step, generator)
             if geo is not None:

@@ -13,7 +13,7 @@ from capture2mesh.neural.fields import ColorField, Fields, SDFField
 from capture2mesh.neural.native import library as native
 from capture2mesh.neural.rendering import _background, composite, neus_alpha, render_rays, sphere_interval
 
-PAPER = HiNeusConfig(**PAPER_HI_NEUS)  # L_geo as eqs. 7–10 write it
+PAPER = HiNeusConfig(**PAPER_HI_NEUS)  # L_geo as eqs. 6–10 write it
 
 
 def test_sdf_starts_as_the_init_sphere():

@@ -139,7 +139,7 @@ void neus_weights_backward(const float *sdf, const float *grad, const float *dir
     }
 }
 
-/* The eikonal term (eq. 11) for N gradients g (N × 3): (|g| − 1)² per gradient (squares, N; their
+/* The eikonal term (eq. 9) for N gradients g (N × 3): (|g| − 1)² per gradient (squares, N; their
  * mean is the loss), and its backward, ∂/∂g = upstream · 2 (|g| − 1) g / |g| (0 where |g| = 0, as
  * torch.linalg.vector_norm's). */
 void eikonal_forward(const float *grad, int64_t count, float *squares, int threads) {

@@ -34,7 +34,7 @@ class NeusWeights(torch.autograd.Function):
 
 
 class EikonalLoss(torch.autograd.Function):
-    """Eq. 11, mean (|g| − 1)² over gradients N × 3."""
+    """Eq. 9, mean (|g| − 1)² over gradients N × 3."""
 
     @staticmethod
     def forward(ctx, gradients: torch.Tensor, kernel: Kernels) -> torch.Tensor:
