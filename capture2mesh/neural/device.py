@@ -50,11 +50,7 @@ def retain_freed_memory(device: torch.device) -> Iterator[bool]:
     """On the CPU with glibc, keep freed memory in the process while the block runs, then give it
     back (malloc_trim). A training step allocates and frees tensors of megabytes; glibc serves the
     larger ones with fresh mmaps and trims the heap top, so each step faults in tens of megabytes
-    anew, which a virtual machine makes slow. Kept, they are reused: on a 2-core AMD EPYC VM page
-    faults fell 3.8× (0.97 M → 0.26 M in 100 steps) and samples/s rose 1.13× (plain) and 1.16×
-    (Hi-NeuS), the medians of 4 alternating pairs of runs of the preview preset
-    (benchmarks/results/2026-12-17-vm-throughput-vs-6c2c65b.md); two earlier A/B runs gave +6 % and
-    +11 %, four later pairs split 2–2. A gain of some 5–15 %, less than that VM's drift.
+    anew, which a virtual machine makes slow. Kept, they are reused (docs/decisions.md).
     Yields whether it applied (not on other C libraries, nor on CUDA)."""
     libc = _glibc() if device.type == "cpu" else None
     applied = libc is not None and all(libc.mallopt(option, value) == 1 for option, value in (

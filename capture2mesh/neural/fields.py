@@ -146,7 +146,7 @@ class ColorField(nn.Module):
     """g(x, d, n, feature) → linear RGB in [0, 1] (IDR/NeuS colour network, small for speed; ReLU as
     NeuS's: no derivative of it in x is ever taken, so softplus would only cost exp and log).
     With bfloat16 precision the hidden layers run in bfloat16 and the output layer in float32: a
-    bfloat16 logit (3 significant digits) cost the example 1.2 dB of held-out PSNR."""
+    bfloat16 logit keeps only 3 significant digits, visibly coarser than 8-bit colour."""
 
     def __init__(self, config: FieldConfig):
         super().__init__()

@@ -72,6 +72,20 @@ def _save_checkpoint(path: Path, step: int, fields: Fields, optimizer: torch.opt
     os.replace(temporary, path)  # atomic: a kill never leaves a half-written checkpoint
 
 
+def _resume(path: Path, device: torch.device, fields: Fields, optimizer: torch.optim.Optimizer,
+            generator: torch.Generator, refinement: hi_neus.Refinement | None) -> int:
+    """The step the checkpoint at `path` was taken after, everything restored to it (0 without one)."""
+    if not path.exists():
+        return 0
+    state = torch.load(path, map_location=device, weights_only=True)
+    fields.load_state_dict(state["fields"])
+    optimizer.load_state_dict(state["optimizer"])
+    generator.set_state(state["generator"].cpu())
+    if refinement is not None:
+        refinement.load_state_dict(state)
+    return int(state["step"])
+
+
 def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.device,
           on_step: Callable[[int, dict], None] | None = None) -> tuple[Fields, TrainResult]:
     views = load_views(capture, config.image_max_side, device)
@@ -85,18 +99,10 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
                                  betas=(0.9, 0.99), eps=1e-15, fused=True)  # one kernel per step, CPU and CUDA
     base_rates = [group["lr"] for group in optimizer.param_groups]
     checkpoint = resume_dir / CHECKPOINT
-    start = 0
     generator = torch.Generator(device).manual_seed(config.seed)
     # the Hi-NeuS add-on; the plain backbone has no R³ buffer to hold or checkpoint
     refinement = hi_neus.Refinement(config.hi_neus, device) if config.hi_neus.enabled else None
-    if checkpoint.exists():
-        state = torch.load(checkpoint, map_location=device, weights_only=True)
-        fields.load_state_dict(state["fields"])
-        optimizer.load_state_dict(state["optimizer"])
-        start = int(state["step"])
-        generator.set_state(state["generator"].cpu())
-        if refinement is not None:
-            refinement.load_state_dict(state)
+    start = _resume(checkpoint, device, fields, optimizer, generator, refinement)
     history: list[dict] = []
     log_path = resume_dir / "train_log.jsonl"
     _keep_log_until(log_path, start)  # the steps after the checkpoint log their lines again
