@@ -35,6 +35,16 @@ def train_config(params: Any, native_bfloat16: bool = False) -> TrainConfig:
     return for_device(nested_config(TrainConfig, params), native_bfloat16)
 
 
+def budget_figures(config: TrainConfig, result: Any) -> dict[str, Any]:
+    """What a run fitted to --minutes became: the budget, the steps first estimated and run, the
+    schedules they were scaled to."""
+    return {"budget_minutes": config.minutes, "first_estimate_steps": result.first_estimate,
+            "budget_used_percent": round(100 * result.seconds / (60 * config.minutes), 1),
+            "schedule": {"warmup_steps": config.warmup_steps, "anneal_steps": config.render.anneal_steps,
+                         "geo_start": config.hi_neus.geo_start, "geo_stop": config.hi_neus.geo_stop,
+                         "refresh_every": config.hi_neus.refresh_every, "level_every": config.model.level_every}}
+
+
 def kernel_backend(device_type: str) -> tuple[str, str | None]:
     """What runs the training's inner loops — 'cuda', 'compiled C kernels' or 'pytorch' (no C
     compiler: the same steps on PyTorch's own ops, about 5× slower) — and the warning for the last."""
@@ -63,6 +73,7 @@ class TrainStage(Stage):
         import torch
 
         from capture2mesh.neural.device import flush_denormals, native_bfloat16, resolve_device, retain_freed_memory
+        from capture2mesh.neural.speed import remember
         from capture2mesh.neural.train import config_dict, train
 
         if params.threads:
@@ -79,6 +90,9 @@ class TrainStage(Stage):
             began, seen = time.perf_counter(), {"first": 0, "last": 0}
 
             def on_step(step: int, terms: dict) -> None:
+                if terms["steps"] != seen.get("total", params.steps):  # fitted to --minutes as it runs
+                    seen["total"] = terms["steps"]
+                    bar.set_total(terms["steps"])
                 seen["first"] = seen["first"] or step  # a resumed run starts past 1
                 rate = (step - seen["first"] + 1) * samples_per_step / max(time.perf_counter() - began, 1e-9)
                 bar.advance(step - seen["last"], note=f"loss {terms['loss']:.4f} psnr {terms['psnr']:.1f} "
@@ -87,7 +101,9 @@ class TrainStage(Stage):
 
             with flush_denormals(device), retain_freed_memory(device):
                 fields, result = train(ctx.input("normalize"), ctx.resume_dir, config, device, on_step)
+        remember(device.type, result.samples_per_second)  # for `capture2mesh pipelines`' expected times
         torch.save({"fields": fields.state_dict()}, ctx.output("model.pt"))
+        config = result.config or config  # with a time budget: the step count and schedules it was fitted to
         ctx.output("train_config.json").write_text(json.dumps(config_dict(config), indent=2))
         log = ctx.resume_dir / "train_log.jsonl"
         ctx.output("train_log.jsonl").write_text(log.read_text() if log.exists() else "")
@@ -102,7 +118,20 @@ class TrainStage(Stage):
                 "holdout_views": result.holdout_views, "inv_s": round(result.inv_s, 2),
                 "color_fraction": result.color_fraction,
                 "final_losses": result.losses, "resumed_from_step": result.resumed_from,
-                "pixels_outside_sphere_percent": result.pixels_outside_sphere_percent}
+                "pixels_outside_sphere_percent": result.pixels_outside_sphere_percent,
+                **(budget_figures(config, result) if params.minutes else {})}
+
+    @classmethod
+    def expected_time(cls, params: Any) -> str | None:
+        """The budget, or the preset's steps at the speed of the last training here (CPU or CUDA)."""
+        from capture2mesh.neural.speed import expected_minutes
+
+        if params.minutes:
+            return f"about {params.minutes:g} min (the budget)"
+        device = "cuda" if params.device == "cuda" else "cpu"
+        minutes = expected_minutes(params.steps, params.rays_per_step * (params.coarse_samples + params.fine_samples),
+                                   device)
+        return f"about {minutes:.0f} min here ({params.steps} steps)" if minutes else None
 
     def report(self, folder: Path, figures: dict[str, Any]) -> list[Section]:
         from capture2mesh.neural.plots import training_curves_png

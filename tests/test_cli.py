@@ -54,6 +54,8 @@ def test_console_script_is_installed():
     (["example", "{tmp}/capture", "--mesh", "{video}", "--mesh-up", "x"], "Use --mesh-up y or --mesh-up z"),
     (["example", "{tmp}/capture", "--marker-size", "0.3", "--marker-pattern", "qr"], "Unknown marker pattern 'qr'"),
     (["run", "{video}", "--height", "-0.2"], "Input should be greater than or equal to 0"),
+    (["run", "{video}", "--minutes", "0.1"], "Input should be greater than or equal to 0.5"),
+    (["batch", "{tmp}", "--out", "{tmp}/o", "--minutes", "0"], "Input should be greater than or equal to 0.5"),
     (["marker", "{tmp}/sheet.pdf", "--size", "0.3"], "Input should be less than or equal to 0.18"),
     (["marker", "{tmp}/sheet.png"], "is not a .pdf file"),
     (["marker", "{tmp}/sheet.pdf", "--pattern", "aruco4x4", "--id", "50"], "has ids 0 to 49, not 50"),
@@ -108,6 +110,9 @@ def test_pipelines_lists_presets_with_parameters():
     train = next(stage for stage in data["preview"]["stages"] if stage["stage"] == "train")
     train_params = {p["name"]: p for p in train["params"]}
     assert train_params["buffer_resolution"]["only_if"] == "hi_neus" and train_params["seed"]["only_if"] is None
+    assert data["quality"]["expected"]["train"] == "about 15 min (the budget)"
+    quality = next(stage for stage in data["quality"]["stages"] if stage["stage"] == "train")
+    assert {p["name"]: p["value"] for p in quality["params"]}["minutes"] == 15.0
     table = runner.invoke(app, ["pipelines"], env={"COLUMNS": "400"})
     assert table.exit_code == 0 and "if hi_neus" in table.output
 

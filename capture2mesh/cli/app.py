@@ -148,11 +148,15 @@ MARKER_SIZE = typer.Option(None, "--marker-size", min=0.0,
                            help="The printed marker's black square side in metres (`capture2mesh marker`).")
 
 
-def size_overrides(height: Optional[float], width: Optional[float], depth: Optional[float],
-                   marker_size: Optional[float]) -> list[str]:
-    """--height/--width/--depth/--marker-size as the --set overrides they stand for."""
+MINUTES = typer.Option(None, "--minutes", min=0.5, max=10_000,
+                       help="Train for about this many minutes on this machine: the step count is fitted to it.")
+
+
+def option_overrides(height: Optional[float] = None, width: Optional[float] = None, depth: Optional[float] = None,
+                     marker_size: Optional[float] = None, minutes: Optional[float] = None) -> list[str]:
+    """--height/--width/--depth/--marker-size/--minutes as the --set overrides they stand for."""
     values = {"export.height_m": height, "export.width_m": width, "export.depth_m": depth,
-              "scale.marker_size_m": marker_size}
+              "scale.marker_size_m": marker_size, "train.minutes": minutes}
     return [f"{name}={value}" for name, value in values.items() if value is not None]
 
 

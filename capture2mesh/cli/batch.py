@@ -9,7 +9,15 @@ from typing import List, Optional
 import typer
 
 from capture2mesh import writable
-from capture2mesh.cli.app import MARKER_SIZE, Session, choose_preset, format_suffixes, guarded, size_overrides
+from capture2mesh.cli.app import (
+    MARKER_SIZE,
+    MINUTES,
+    Session,
+    choose_preset,
+    format_suffixes,
+    guarded,
+    option_overrides,
+)
 from capture2mesh.errors import InputError, StageFailed
 
 
@@ -30,6 +38,7 @@ def batch(
                                           help="Ray cluster address (e.g. 'auto'); default: a local Ray instance."),
     formats: str = typer.Option("glb,usdz", "--formats", help="Comma-separated product formats to write per capture."),
     marker_size: Optional[float] = MARKER_SIZE,
+    minutes: Optional[float] = MINUTES,
 ) -> None:
     """Process every capture in a folder; one failure never stops the others; a re-run resumes."""
     from capture2mesh.batch.discover import discover
@@ -45,7 +54,7 @@ def batch(
         raise InputError(f"Unknown executor '{executor}'.", "Use --executor local or --executor ray.")
     captures = discover(folder, skip=(out,))
     writable.check_folder(out, "--out")
-    settings = [*set_, *size_overrides(None, None, None, marker_size)]
+    settings = [*set_, *option_overrides(marker_size=marker_size, minutes=minutes)]
     chosen = choose_preset(preset, settings)
     products = {suffix: chosen.product(suffix) for suffix in format_suffixes(formats)}
     runner = RayExecutor(address) if executor == "ray" else LocalExecutor(local_gpu_count())

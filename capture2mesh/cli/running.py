@@ -16,12 +16,13 @@ from capture2mesh.cli.app import (
     DEPTH,
     HEIGHT,
     MARKER_SIZE,
+    MINUTES,
     WIDTH,
     Session,
     choose_preset,
     guarded,
+    option_overrides,
     output_targets,
-    size_overrides,
 )
 from capture2mesh.engine import params as params_mod
 from capture2mesh.engine.context import progress_text
@@ -89,12 +90,13 @@ def run(
     width: Optional[float] = WIDTH,
     depth: Optional[float] = DEPTH,
     marker_size: Optional[float] = MARKER_SIZE,
+    minutes: Optional[float] = MINUTES,
 ) -> None:
     """Run the whole pipeline on a capture, reusing every stage whose inputs did not change."""
     session: Session = ctx.obj
     if not input.exists():
         raise InputError(f"The input {input} does not exist.", "Check the path and try again.")
-    chosen = choose_preset(preset, [*set_, *size_overrides(height, width, depth, marker_size)])
+    chosen = choose_preset(preset, [*set_, *option_overrides(height, width, depth, marker_size, minutes)])
     targets = output_targets(out, formats)
     names = [item.name for item in chosen.configured]
     for target in targets:
@@ -217,7 +219,10 @@ def list_pipelines(
     session: Session = ctx.obj
     data = {}
     for name, pipeline in sorted(presets().items()):
+        configured = pipeline.configure()
+        times = {item.name: item.stage.expected_time(item.params) for item in configured}
         data[name] = {"description": pipeline.description, "products": sorted(pipeline.products),
+                      "expected": {stage: text for stage, text in times.items() if text},
                       "stages": [{"stage": step.stage.name, "version": step.stage.version,
                                   "summary": step.stage.summary, "isolated": step.stage.isolated,
                                   "params": [dict(row, value=step.params.get(row["name"], row["default"]))
@@ -227,7 +232,9 @@ def list_pipelines(
         typer.echo(json.dumps(data, indent=2, default=str))
         return
     for name, info in data.items():
-        table = Table(title=f"preset {name}: {info['description']}", show_lines=False)
+        expected = "; ".join(f"{stage} {text}" for stage, text in info["expected"].items())
+        table = Table(title=f"preset {name}: {info['description']}" + (f" ({expected})" if expected else ""),
+                      show_lines=False)
         for column in ("stage.param", "value", "type", "range", "cache", "help"):
             table.add_column(column)
         for stage_info in info["stages"]:

@@ -102,6 +102,12 @@ class ProgressTask:
         self._task_id = task_id
         self._reporter = reporter
 
+    def set_total(self, total: float) -> None:
+        """A new total, for a step whose length is found as it runs (a training fitted to a time budget)."""
+        self._reporter.total = total
+        if self._progress is not None and self._task_id is not None:
+            self._progress.update(self._task_id, total=total)
+
     def advance(self, amount: float = 1.0, note: str | None = None) -> None:
         self._reporter.done += amount
         if note is not None:

@@ -43,3 +43,9 @@ class Stage(ABC):
     def report(self, folder: Path, figures: dict[str, Any]) -> list["Section"]:
         """Sections for the run's report.html, drawn from this stage's finished outputs in `folder`."""
         return []
+
+    @classmethod
+    def expected_time(cls, params: Any) -> str | None:
+        """How long the stage takes with `params` on this machine, in words, for `capture2mesh
+        pipelines`; None where the stage cannot say."""
+        return None

@@ -179,6 +179,11 @@ class HiNeusConfig:
 class TrainConfig:
     steps: int = setting(1600, "Optimization steps (2–4 min on 2 CPU cores at the preview sizes).",
                          minimum=1, maximum=10_000_000)
+    minutes: float = setting(
+        0.0, "Training time in minutes on this machine (0: run `steps` steps): the step count is fitted to it "
+             "and every schedule set in steps is scaled with it.", minimum=0, maximum=10_000)
+    """The budget covers the training loop; loading the views and the final evaluation come on top
+    (neural/budget.py). The cache key holds the budget, not the speed it was met at."""
     rays_per_step: int = setting(
         1024, "Rays per step that cross the unit sphere, over all training views; rays that miss it are drawn "
               "too and render only the background, with no SDF sample.", minimum=1, maximum=1_048_576)

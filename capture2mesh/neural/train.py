@@ -18,6 +18,7 @@ import torch
 
 from capture2mesh.errors import StageFailed
 from capture2mesh.neural import hi_neus
+from capture2mesh.neural.budget import Budget, Pace
 from capture2mesh.neural.config import TrainConfig
 from capture2mesh.neural.data import RayBank, View, load_views, split_views
 from capture2mesh.neural.fields import Fields
@@ -41,6 +42,10 @@ class TrainResult:
     resumed_from: int = 0
     history: list[dict] = field(default_factory=list)
     pixels_outside_sphere_percent: float = 0.0  # training pixels whose ray misses the unit sphere (background only)
+    config: TrainConfig | None = None
+    """The config the run ended with: with a time budget, its step count and schedules as fitted."""
+    first_estimate: int = 0
+    """With a time budget, the step count the calibration first estimated (the schedules' scale)."""
 
 
 def build_fields(config: TrainConfig, device: torch.device) -> Fields:
@@ -59,7 +64,8 @@ def learning_rate_factor(step: int, config: TrainConfig) -> float:
 
 
 def _save_checkpoint(path: Path, step: int, fields: Fields, optimizer: torch.optim.Optimizer,
-                     generator: torch.Generator, refinement: hi_neus.Refinement | None) -> None:
+                     generator: torch.Generator, refinement: hi_neus.Refinement | None,
+                     pace: Pace | None, steps: int) -> None:
     """Everything the next steps depend on, so that a resumed run takes the very steps the
     uninterrupted one would: the random generator's state and the refinement's buffer as well as
     the model and the optimizer."""
@@ -67,23 +73,26 @@ def _save_checkpoint(path: Path, step: int, fields: Fields, optimizer: torch.opt
              "generator": generator.get_state()}
     if refinement is not None:
         state.update(refinement.state_dict())
+    if pace is not None:  # a budgeted run resumes with its schedule, its end and the time it has spent
+        state["pace"] = {**pace.state(), "steps": steps}
     temporary = path.with_suffix(".tmp")
     torch.save(state, temporary)
     os.replace(temporary, path)  # atomic: a kill never leaves a half-written checkpoint
 
 
 def _resume(path: Path, device: torch.device, fields: Fields, optimizer: torch.optim.Optimizer,
-            generator: torch.Generator, refinement: hi_neus.Refinement | None) -> int:
-    """The step the checkpoint at `path` was taken after, everything restored to it (0 without one)."""
+            generator: torch.Generator, refinement: hi_neus.Refinement | None) -> tuple[int, dict | None]:
+    """The step the checkpoint at `path` was taken after, everything restored to it (0 without one),
+    and the pace of a budgeted run."""
     if not path.exists():
-        return 0
+        return 0, None
     state = torch.load(path, map_location=device, weights_only=True)
     fields.load_state_dict(state["fields"])
     optimizer.load_state_dict(state["optimizer"])
     generator.set_state(state["generator"].cpu())
     if refinement is not None:
         refinement.load_state_dict(state)
-    return int(state["step"])
+    return int(state["step"]), state.get("pace")
 
 
 def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.device,
@@ -102,14 +111,21 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
     generator = torch.Generator(device).manual_seed(config.seed)
     # the Hi-NeuS add-on; the plain backbone has no R³ buffer to hold or checkpoint
     refinement = hi_neus.Refinement(config.hi_neus, device) if config.hi_neus.enabled else None
-    start = _resume(checkpoint, device, fields, optimizer, generator, refinement)
+    start, paced = _resume(checkpoint, device, fields, optimizer, generator, refinement)
     history: list[dict] = []
     log_path = resume_dir / "train_log.jsonl"
     _keep_log_until(log_path, start)  # the steps after the checkpoint log their lines again
     samples_per_ray = config.render.coarse_samples + config.render.fine_samples
     preview = load_held_out(capture, held_out[:1], config.preview_max_side, device) if config.preview_every else []
+    pace = None
+    if config.minutes > 0:  # the step count fitted to the budget as the run goes (neural/budget.py)
+        pace = Pace(config, Budget(config.minutes * 60, paced["spent_s"] if paced else 0.0), start, paced)
+        config = pace.resumed(int(paced["steps"])) if paced and paced.get("scheduled_for") else pace.initial(config)
+        if refinement is not None:
+            refinement.config = config.hi_neus
     began, last = time.perf_counter(), {}
-    for step in range(start, config.steps):
+    step = start
+    while step < config.steps:
         for group, rate in zip(optimizer.param_groups, base_rates):
             group["lr"] = rate * learning_rate_factor(step, config)
         origins, directions, target = bank.sample(config.rays_per_step, generator)
@@ -149,7 +165,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
             floor = inv_s_floor_at(step + 1, config, fields.variance.initial_inv_s)
             with torch.no_grad():
                 fields.variance.v.clamp_(min=math.log(floor) / 10.0)
-        terms.update(step=step + 1, loss=loss.detach().item(), inv_s=inv_s,
+        terms.update(step=step + 1, steps=config.steps, loss=loss.detach().item(), inv_s=inv_s,
                      psnr=(-10 * torch.log10(((out.color.detach() - target) ** 2).mean())).item())
         last = terms
         if (step + 1) % config.log_every == 0 or step + 1 == config.steps:
@@ -157,12 +173,17 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
             with open(log_path, "a") as handle:
                 handle.write(json.dumps(terms) + "\n")
         if (step + 1) % config.checkpoint_every == 0:
-            _save_checkpoint(checkpoint, step + 1, fields, optimizer, generator, refinement)
+            _save_checkpoint(checkpoint, step + 1, fields, optimizer, generator, refinement, pace, config.steps)
         if preview and (step + 1) % config.preview_every == 0:
             save_normal_map(resume_dir / "previews" / f"step_{step + 1:06d}.png",
                             normal_map(fields, preview[0], config.render))
         if on_step:
             on_step(step + 1, terms)
+        step += 1
+        if pace is not None:
+            config = pace.after(step, config)
+            if refinement is not None:
+                refinement.config = config.hi_neus
     seconds = time.perf_counter() - began
     steps_run = config.steps - start
     if preview:
@@ -175,7 +196,8 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         round(steps_run * config.rays_per_step * samples_per_ray / max(seconds, 1e-9), 1),
         {k: round(v, 6) for k, v in last.items() if isinstance(v, float) and k != "color_fraction"},
         fields.variance.inv_s().detach().item(), round(last.get("color_fraction", 1.0), 3), psnr, len(held_out),
-        start, history, round(100 * len(bank.missing) / len(bank.rgb), 1))
+        start, history, round(100 * len(bank.missing) / len(bank.rgb), 1), config,
+        pace.first_estimate if pace is not None else 0)
 
 
 def _keep_log_until(log_path: Path, step: int) -> None:
