@@ -8,6 +8,7 @@ step pays for the whole add-on (in the preset it is on for the last three quarte
 
     python benchmarks/throughput.py CAPTURE [--steps 200] [--repeats 5]   # CAPTURE: a normalize folder
     python benchmarks/throughput.py CAPTURE --baseline OTHER_CHECKOUT      # this tree against another, in lockstep
+    python benchmarks/throughput.py CAPTURE --beside-load                  # idle, and beside a CPU-bound process
 
 Against another checkout, separate runs drift more than most changes gain (pairs of runs of one
 version gave ratios of 0.93-1.12), so the two trainings run in lockstep instead: two processes,
@@ -28,7 +29,7 @@ from pathlib import Path
 WARMUP = 20
 
 
-def _one_run(capture: Path, steps: int, hi_neus: bool, turn: int = 0) -> dict:
+def _one_run(capture: Path, steps: int, hi_neus: bool, turn: int = 0, governed: bool = True) -> dict:
     """Median step time of one training run in this process (the child's side). With `turn`, the
     run pauses after every `turn` steps: it writes `@@ready` and waits for a line on stdin (the
     time spent waiting is not counted)."""
@@ -37,6 +38,7 @@ def _one_run(capture: Path, steps: int, hi_neus: bool, turn: int = 0) -> dict:
     import torch
 
     from capture2mesh.neural.device import flush_denormals, retain_freed_memory
+    from capture2mesh.neural.threads import ThreadGovernor
     from capture2mesh.neural.train import train
     from stages.train import TrainParams, train_config
 
@@ -44,12 +46,15 @@ def _one_run(capture: Path, steps: int, hi_neus: bool, turn: int = 0) -> dict:
     config = replace(train_config(params), preview_every=0, checkpoint_every=10 ** 9, holdout_every=0,
                      log_every=10 ** 9)
     times, last = [], [time.perf_counter()]
+    governor = ThreadGovernor(torch.get_num_threads(), torch.set_num_threads) if governed else None  # as the stage
 
     def wait_for_turn() -> None:
         print("@@ready", flush=True)
         sys.stdin.readline()
 
     def on_step(step: int, terms: dict) -> None:
+        if governor is not None:
+            governor.after_step()
         now = time.perf_counter()
         times.append(now - last[0])
         last[0] = now
@@ -65,7 +70,8 @@ def _one_run(capture: Path, steps: int, hi_neus: bool, turn: int = 0) -> dict:
         train(capture, Path(folder), config, cpu, on_step)
     step = statistics.median(times[min(WARMUP, len(times) // 2):])
     samples = params.rays_per_step * (params.coarse_samples + params.fine_samples)
-    return {"step_ms": round(step * 1000, 2), "samples_per_s": round(samples / step)}
+    return {"step_ms": round(step * 1000, 2), "samples_per_s": round(samples / step),
+            "thread_switches": governor.switches if governor else 0}
 
 
 def throughput_rows(capture: Path, steps: int = 200, repeats: int = 5, turn: int = 2) -> list[dict]:
@@ -115,6 +121,38 @@ def paired_rows(capture: Path, baseline: Path, steps: int = 200, repeats: int = 
                      "how": f"{repeats} lockstep runs of {steps} steps ({turn} steps a turn, first mover alternating); "
                             "ratio = median of baseline step / this step"})
     return rows
+
+
+def load_rows(capture: Path, steps: int = 150, repeats: int = 3, governed: bool = True) -> list[dict]:
+    """Hi-NeuS's samples/s alone and beside one CPU-bound process at normal priority (a Python busy
+    loop, what another job on the machine looks like), in alternating runs; the figure is the ratio
+    of the medians (#36: at least 0.4, a fair share of 2 cores being 0.5)."""
+    script = Path(__file__).resolve()
+    idle, loaded = [], []
+    for _ in range(repeats):
+        command = _command(script, capture, steps, True) + ([] if governed else ["--fixed-threads"])
+        idle.append(_single(command))
+        busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+        try:
+            loaded.append(_single(command))
+        finally:
+            busy.kill()
+            busy.wait()
+    alone = statistics.median(r["samples_per_s"] for r in idle)
+    beside = statistics.median(r["samples_per_s"] for r in loaded)
+    policy = "threads governed (neural/threads.py)" if governed else "threads fixed"
+    return [{"benchmark": f"throughput beside a CPU-bound process: Hi-NeuS (ngp), {policy}", "seconds": None,
+             "samples_per_s_idle": int(alone), "samples_per_s_beside_load": int(beside),
+             "ratio": round(beside / alone, 3), "idle_runs": [r["samples_per_s"] for r in idle],
+             "loaded_runs": [r["samples_per_s"] for r in loaded],
+             "how": f"{repeats} pairs of {steps}-step runs, idle then beside `python -c 'while True: pass'`",
+             "target": "ratio ≥ 0.4"}]
+
+
+def _single(command: list[str]) -> dict:
+    """One child run to its end (no turns): its result line."""
+    done = subprocess.run(command, capture_output=True, text=True, check=True)
+    return json.loads(next(line for line in done.stdout.splitlines() if line.startswith("@@result "))[9:])
 
 
 def _command(script: Path, capture: Path, steps: int, hi_neus: bool, turn: int = 0,
@@ -170,6 +208,10 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--baseline", type=Path, metavar="CHECKOUT",
                         help="Compare with this checkout of the repository, the two trainings in lockstep.")
+    parser.add_argument("--beside-load", action="store_true",
+                        help="Hi-NeuS alone and beside one CPU-bound process, in alternating runs.")
+    parser.add_argument("--fixed-threads", action="store_true",
+                        help="Keep the thread count fixed (no ThreadGovernor), as before it existed.")
     parser.add_argument("--child", choices=("plain", "hi"), help=argparse.SUPPRESS)
     parser.add_argument("--turn", type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument("--code", type=Path, help=argparse.SUPPRESS)
@@ -177,10 +219,15 @@ def main() -> None:
     if args.code:  # a child timing another checkout's code
         sys.path.insert(0, str(args.code))
     if args.child:
-        print("@@result " + json.dumps(_one_run(args.capture, args.steps, args.child == "hi", args.turn)), flush=True)
+        result = _one_run(args.capture, args.steps, args.child == "hi", args.turn, not args.fixed_threads)
+        print("@@result " + json.dumps(result), flush=True)
         return
-    rows = paired_rows(args.capture, args.baseline, args.steps, args.repeats) if args.baseline else \
-        throughput_rows(args.capture, args.steps, args.repeats)
+    if args.beside_load:
+        rows = load_rows(args.capture, args.steps, args.repeats, not args.fixed_threads)
+    elif args.baseline:
+        rows = paired_rows(args.capture, args.baseline, args.steps, args.repeats)
+    else:
+        rows = throughput_rows(args.capture, args.steps, args.repeats)
     for row in rows:
         print(json.dumps(row))
 

@@ -86,10 +86,15 @@ class TrainStage(Stage):
         assert ctx.resume_dir is not None
         ctx.resume_dir.mkdir(parents=True, exist_ok=True)  # checkpoints: a killed run resumes here
         samples_per_step = params.rays_per_step * (params.coarse_samples + params.fine_samples)
+        from capture2mesh.neural.threads import ThreadGovernor
+
+        governor = ThreadGovernor(torch.get_num_threads(), torch.set_num_threads) if device.type == "cpu" else None
         with ctx.progress("training", params.steps) as bar:
             began, seen = time.perf_counter(), {"first": 0, "last": 0}
 
             def on_step(step: int, terms: dict) -> None:
+                if governor is not None:  # fewer threads while another process takes a core (neural/threads.py)
+                    governor.after_step()
                 if terms["steps"] != seen.get("total", params.steps):  # fitted to --minutes as it runs
                     seen["total"] = terms["steps"]
                     bar.set_total(terms["steps"])
@@ -119,6 +124,7 @@ class TrainStage(Stage):
                 "color_fraction": result.color_fraction,
                 "final_losses": result.losses, "resumed_from_step": result.resumed_from,
                 "pixels_outside_sphere_percent": result.pixels_outside_sphere_percent,
+                **({"thread_switches": governor.switches} if governor is not None else {}),
                 **(budget_figures(config, result) if params.minutes else {})}
 
     @classmethod
