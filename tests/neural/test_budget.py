@@ -64,3 +64,25 @@ def test_a_budgeted_training_runs_the_steps_it_fitted(unit_capture, tmp_path):
     _, result = train(unit_capture, tmp_path, config, torch.device("cpu"))
     assert result.config.steps == result.steps > 20 and result.first_estimate > 0
     assert result.config.hi_neus.geo_start == max(1, round(TINY.hi_neus.geo_start * result.first_estimate / 20))
+
+
+@pytest.mark.slow
+def test_a_budgeted_run_killed_part_way_resumes_with_its_schedule_and_the_time_it_has_left(unit_capture, tmp_path):
+    import torch
+
+    from capture2mesh.neural.train import CHECKPOINT, train
+
+    config = replace(TINY, steps=20, minutes=0.3, preview_every=0, checkpoint_every=40, log_every=10)
+
+    def killed_at_100(step: int, terms: dict) -> None:
+        if step == 100:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(unit_capture, tmp_path, config, torch.device("cpu"), killed_at_100)
+    saved = torch.load(tmp_path / CHECKPOINT, weights_only=True)
+    assert saved["step"] == 80 and saved["pace"]["scheduled_for"] > 0 and saved["pace"]["spent_s"] > 0
+    _, result = train(unit_capture, tmp_path, config, torch.device("cpu"))
+    assert result.resumed_from == 80 and result.first_estimate == saved["pace"]["scheduled_for"]
+    assert result.config.hi_neus.geo_start == scaled(config, saved["pace"]["scheduled_for"]).hi_neus.geo_start
+    assert result.seconds < 0.95 * 60 * config.minutes  # the resumed part had only what the first part left
