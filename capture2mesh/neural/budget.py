@@ -42,7 +42,7 @@ def scaled(config: TrainConfig, steps: int) -> TrainConfig:
 
 @dataclass
 class Budget:
-    """The time left for the training loop, and what the steps so far took."""
+    """The training loop's time budget, and what a resumed run had spent of it before."""
 
     seconds: float
     """The loop's whole budget (minutes × 60)."""
@@ -81,8 +81,7 @@ class Pace:
         self.nominal, self.budget = nominal, budget
         self.began = time.perf_counter()
         self.mark = (start, 0.0)  # (step, seconds into this run) the next speed is measured from
-        self.scheduled_for = int(state["scheduled_for"]) if state else 0
-        """The step count the schedules were scaled to (0: not yet calibrated)."""
+        self.scheduled_for = int(state["scheduled_for"]) if state else 0  # the schedules' scale (0: not calibrated)
         self.first_estimate = self.scheduled_for
         self.checks = list(CHECKS)
 
