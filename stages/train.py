@@ -137,7 +137,7 @@ class TrainStage(Stage):
         device = "cuda" if params.device == "cuda" else "cpu"
         minutes = expected_minutes(params.steps, params.rays_per_step * (params.coarse_samples + params.fine_samples),
                                    device)
-        return f"about {minutes:.0f} min here ({params.steps} steps)" if minutes else None
+        return f"about {minutes:.0f} min here for {params.steps} steps" if minutes else None
 
     def report(self, folder: Path, figures: dict[str, Any]) -> list[Section]:
         from capture2mesh.neural.plots import training_curves_png

@@ -233,7 +233,7 @@ def list_pipelines(
         return
     for name, info in data.items():
         expected = "; ".join(f"{stage} {text}" for stage, text in info["expected"].items())
-        table = Table(title=f"preset {name}: {info['description']}" + (f" ({expected})" if expected else ""),
+        table = Table(title=f"preset {name}: {info['description']}" + (f" Expected: {expected}." if expected else ""),
                       show_lines=False)
         for column in ("stage.param", "value", "type", "range", "cache", "help"):
             table.add_column(column)
