@@ -72,17 +72,18 @@ def test_a_budgeted_run_killed_part_way_resumes_with_its_schedule_and_the_time_i
 
     from capture2mesh.neural.train import CHECKPOINT, train
 
-    config = replace(TINY, steps=20, minutes=0.3, preview_every=0, checkpoint_every=40, log_every=10)
+    config = replace(TINY, steps=20, minutes=0.3, preview_every=0, checkpoint_every=150, log_every=10)
 
-    def killed_at_100(step: int, terms: dict) -> None:
-        if step == 100:
+    def killed_at_300(step: int, terms: dict) -> None:
+        if step == 300:
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        train(unit_capture, tmp_path, config, torch.device("cpu"), killed_at_100)
+        train(unit_capture, tmp_path, config, torch.device("cpu"), killed_at_300)
     saved = torch.load(tmp_path / CHECKPOINT, weights_only=True)
-    assert saved["step"] == 80 and saved["pace"]["scheduled_for"] > 0 and saved["pace"]["spent_s"] > 0
+    assert saved["step"] == 300 and saved["pace"]["scheduled_for"] > 300 and saved["pace"]["spent_s"] > 0
     _, result = train(unit_capture, tmp_path, config, torch.device("cpu"))
-    assert result.resumed_from == 80 and result.first_estimate == saved["pace"]["scheduled_for"]
+    assert result.resumed_from == 300 and result.first_estimate == saved["pace"]["scheduled_for"]
     assert result.config.hi_neus.geo_start == scaled(config, saved["pace"]["scheduled_for"]).hi_neus.geo_start
-    assert result.seconds < 0.95 * 60 * config.minutes  # the resumed part had only what the first part left
+    left = 60 * config.minutes - saved["pace"]["spent_s"]  # what the killed part left of the budget
+    assert result.seconds < left + 2.0  # give or take the last steps' estimate
