@@ -82,8 +82,12 @@ class Pace:
         self.began = time.perf_counter()
         self.mark = (start, 0.0)  # (step, seconds into this run) the next speed is measured from
         self.scheduled_for = int(state["scheduled_for"]) if state else 0  # the schedules' scale (0: not calibrated)
-        self.first_estimate = self.scheduled_for
         self.checks = list(CHECKS)
+
+    @property
+    def first_estimate(self) -> int:
+        """The step count the calibration first estimated (the schedules' scale)."""
+        return self.scheduled_for
 
     def initial(self, config: TrainConfig) -> TrainConfig:
         """The config of the calibration's steps: the preset's, long enough to calibrate."""
@@ -111,7 +115,7 @@ class Pace:
                 per_step = (now - self.mark[1]) / CALIBRATION_STEPS
                 total = self.budget.steps_for(step, now, per_step)
                 self.budget.check_enough(total, per_step)
-                self.scheduled_for = self.first_estimate = total
+                self.scheduled_for = total
                 self.mark = (step, now)
                 return scaled(self.nominal, total)
             return config

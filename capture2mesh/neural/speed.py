@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
+
+from capture2mesh.cache import cache_root
 
 
 def _record() -> Path:
-    root = os.environ.get("CAPTURE2MESH_CACHE") or Path.home() / ".cache" / "capture2mesh"
-    return Path(root) / "speed.json"
+    return cache_root() / "speed.json"
 
 
 def remember(device_type: str, samples_per_second: float) -> None:

@@ -22,6 +22,8 @@ from pathlib import Path
 
 import torch
 
+from capture2mesh.cache import cache_root
+
 SOURCES = tuple(Path(__file__).with_name(name) for name in ("grid.c", "mlp.c", "render.c", "nearest.c"))
 FLAGS = ("-O3", "-fPIC", "-shared", "-fopenmp", "-std=gnu99")
 TUNED = ("-march=native",)
@@ -31,8 +33,7 @@ _loaded: dict[str, object] = {}
 
 
 def _cache_dir() -> Path:
-    root = os.environ.get("CAPTURE2MESH_CACHE") or Path.home() / ".cache" / "capture2mesh"
-    return Path(root) / "native"
+    return cache_root() / "native"
 
 
 def private_cache_dir() -> Path:
