@@ -32,8 +32,9 @@ class NormalizeParams:
 
 class NormalizeStage(Stage):
     name = "normalize"
-    # 6: camera coverage; 7: no support with points or cameras under it; 8: upright up; 9: no size; 10: shared K on top
-    version = "10"
+    # 6: camera coverage; 7: no support with points or cameras under it; 8: upright up; 9: no size; 10: shared K on top;
+    # 11: the object sized without scattered points
+    version = "11"
     summary = "Centre, orient (z up) and scale the capture so the object fills the unit sphere."
     Params = NormalizeParams
     inputs = ("poses",)
@@ -111,6 +112,7 @@ class NormalizeStage(Stage):
             "up_from": norm.up_from,
             "ground_tilt_from_orbit_deg": None if norm.ground_tilt_deg is None else round(norm.ground_tilt_deg, 2),
             "object_points": norm.object_points,
+            "scattered_points_left_out": norm.scattered_points,
             "sparse_points_inside_unit_sphere": int(inside.sum()),
             "coverage": coverage.figures(),
         }

@@ -12,8 +12,11 @@
    Where it is wide enough its normal becomes up: gravity for an object on a support.
    An orbit need not be level (the example's, its elevation swinging between 20° and 35°, has
    its plane 3.4–4.1° off the vertical), and a tilted up tilts the export and the ground cut.
-4. Object: sparse points above the ground inside the look-at region; centre and radius from their
+4. Object: sparse points above the ground inside the look-at region, less the scattered ones (far
+   from their neighbours: a table's noise, a speck on the far wall); centre and radius from their
    robust percentiles, so the unit sphere holds the object with a margin, not the whole room.
+   A small object filmed over a short arc has a few hundred points amid scatter that spans the
+   whole region; sized by the scatter, the object would fill a tenth of the sphere.
 """
 
 from __future__ import annotations
@@ -33,6 +36,9 @@ class Normalization:
     ground_height: float | None
     """Height of the ground plane in normalized coordinates (z), if one was found."""
     object_points: int
+    """Sparse points the object's centre and radius come from."""
+    scattered_points: int = 0
+    """Points above the ground in the look-at region left out as scattered (`clustered`)."""
     up_from: str = "orbit"
     """Where up came from: the ground's normal ("ground"), the orbit ("orbit"), or the capture ("given")."""
     ground_tilt_deg: float | None = None
@@ -208,7 +214,8 @@ def normalize_scene(camera_centres: np.ndarray, viewing_directions: np.ndarray, 
             local = (points - look_at) @ rotation.T
     local = local[region]
     above = local[:, 2] > ground + 0.02 * distance if ground is not None else np.ones(len(local), bool)
-    selected = local[above]
+    clustered_points = clustered(local[above])
+    selected = local[above][clustered_points]
     if len(selected) < 20:  # too few points: fall back to the look-at region around the axes
         centre_local, half = np.zeros(3), 0.5 * look_at_fraction * distance
     else:
@@ -221,11 +228,24 @@ def normalize_scene(camera_centres: np.ndarray, viewing_directions: np.ndarray, 
     radius = margin * half
     centre = look_at + rotation.T @ centre_local
     ground_unit = (ground - centre_local[2]) / radius if ground is not None else None
-    return Normalization(centre, up, radius, rotation, ground_unit, int(above.sum()), up_from, tilt)
+    return Normalization(centre, up, radius, rotation, ground_unit, len(selected),
+                         int((~clustered_points).sum()), up_from, tilt)
+
+
+def clustered(points: np.ndarray, neighbours: int = 8, spread: float = 3.0) -> np.ndarray:
+    """Which points lie among others: the distance to their `neighbours`-th nearest point is at most
+    `spread` × that distance's median over all points. The object's points crowd together, noise
+    and stray scenery points stand alone; with too few points, all count."""
+    if len(points) <= 2 * neighbours:
+        return np.ones(len(points), bool)
+    from scipy.spatial import cKDTree
+
+    distance = cKDTree(points).query(points, neighbours + 1)[0][:, -1]
+    return distance <= spread * float(np.median(distance))
 
 
 def given_normalization(unit_from_world: np.ndarray) -> Normalization:
     """A normalization shipped with the capture (NeuS's scale_mat⁻¹: uniform scale + translation)."""
     radius = 1.0 / float(np.cbrt(np.linalg.det(unit_from_world[:3, :3])))
     centre = -radius * unit_from_world[:3, 3]
-    return Normalization(centre, np.array([0.0, 0.0, 1.0]), radius, np.eye(3), None, 0, "given")
+    return Normalization(centre, np.array([0.0, 0.0, 1.0]), radius, np.eye(3), None, 0, up_from="given")

@@ -58,6 +58,30 @@ def test_object_on_a_ground_plane_fills_the_unit_sphere():
     assert np.allclose(result.up, [0, 0, 1], atol=1e-3)  # the ground fit: a level orbit over a level table
 
 
+
+def test_a_small_object_amid_scattered_points_fills_the_sphere_not_the_scatter():
+    """A few hundred points of a small object and a hundred stray points over the whole look-at
+    region (a table's noise above its plane): the sphere is sized by the object."""
+    rng = np.random.default_rng(1)
+    centres, forward, camera_up = _orbit(target=(0, 0, 0.15), radius=3.0, elevation_deg=45)
+    obj = rng.normal(size=(300, 3)) * 0.08 + [0.1, 0.0, 0.15]
+    obj = obj[obj[:, 2] > 0.05]
+    ground = np.column_stack([rng.uniform(-2, 2, (4000, 2)), rng.normal(0, 0.005, 4000)])
+    stray = np.column_stack([rng.uniform(-1.5, 1.5, (100, 2)), rng.uniform(0.06, 0.4, 100)])
+    result = normalize_scene(centres, forward, camera_up, np.vstack([obj, ground, stray]))
+    unit = obj @ result.world_to_unit()[:3, :3].T + result.world_to_unit()[:3, 3]
+    assert np.percentile(np.linalg.norm(unit, axis=1), 99) < 1.0
+    assert np.ptp(unit[:, 0]) > 0.6  # the object spans the sphere (sized by the stray points: under 0.2)
+    assert result.scattered_points > 50 and result.object_points >= 0.9 * len(obj)
+
+
+def test_the_clustered_points_are_all_points_of_an_evenly_sampled_object():
+    rng = np.random.default_rng(2)
+    surface = rng.normal(size=(2000, 3))
+    surface /= np.linalg.norm(surface, axis=1, keepdims=True)
+    assert normalize.clustered(surface).mean() > 0.97
+    assert normalize.clustered(surface[:10]).all()  # too few to judge: all count
+
 def test_similarity_recovers_scale_rotation_translation():
     rng = np.random.default_rng(1)
     points = rng.normal(size=(50, 3))
