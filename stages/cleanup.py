@@ -17,9 +17,9 @@ class CleanupParams:
         "preview", "Face budget: xr 10k, preview 25k, reduced 50k, medium 100k, full 250k.")
     centre_radius: float = setting(0.5, "A kept part must come this close to the centre of interest (unit radii).",
                                    minimum=0, maximum=2)
-    ground: Literal["auto", "none"] = setting(
-        "auto", "auto: cut the ground found from the sparse points, else the mesh's largest plane below the "
-                "object; none: cut no ground (an object on a wall, hung or held up).")
+    ground: Literal["auto", "points", "mesh", "none"] = setting(
+        "auto", "auto: cut the support (sparse points' ground, mesh plane or none) that keeps the most sparse "
+                "points, most compactly; points, mesh: force that support; none: cut none.")
     ground_band: float = setting(0.02, "Faces within this height of the ground plane are the ground.",
                                  minimum=0, maximum=0.5)
     smooth_steps: int = setting(0, "Taubin smoothing iterations (0 = none).", minimum=0, maximum=100)
@@ -30,9 +30,8 @@ class CleanupParams:
                                               "off the floor); false keeps it as trained.")
 
 
-SUPPORT_DISTANCE = 0.02
-"""A sparse point within this distance (unit radii) of a mesh counts as explained by it; points as
-close to the ground plane are its own noise and left out, whatever band the cleanup cuts."""
+FORCED = {"points": "sparse points", "mesh": "mesh plane"}
+"""`cleanup.ground` values that force one support candidate."""
 LOW_SUPPORT_PERCENT, MIN_SUPPORT_POINTS = 95.0, 50
 """Below this share of the raw mesh's sparse points kept (of at least this many), the stage warns:
 the bench's exports keep 96.9–100 %; the watch photos' clock, cut at a false ground, kept 92.9 %."""
@@ -40,7 +39,7 @@ the bench's exports keep 96.9–100 %; the watch photos' clock, cut at a false g
 
 class CleanupStage(Stage):
     name = "cleanup"
-    version = "17"  # 17: small holes closed after decimation too
+    version = "18"  # 17: small holes closed after decimation too; 18: candidate supports, scored
     summary = "Remove ground, floaters and background shell; repair; decimate to the detail budget."
     Params = CleanupParams
     inputs = ("extract", "normalize", "frames")
@@ -53,7 +52,7 @@ class CleanupStage(Stage):
         from capture2mesh.mesh.cleanup import DETAIL_BUDGETS, SMALL_HOLE_EDGES, open_edges, repair_and_decimate
 
         raw = trimesh.load(ctx.input("extract", "raw.ply"), process=False)
-        isolated, stats, ground = self._isolate(ctx, raw, params)
+        isolated, stats, ground, support_points = self._isolate(ctx, raw, params)
         if len(isolated.faces) == 0:
             raise StageFailed("Nothing of the mesh is near the centre of the capture: no object to keep.",
                               "Check the normalization plot (cameras.png), or raise cleanup.centre_radius.")
@@ -70,12 +69,13 @@ class CleanupStage(Stage):
             ctx.warn(f"the mesh keeps {still_open} open edges (holes over {SMALL_HOLE_EDGES} edges are not closed): "
                      "it is not watertight, which 3D printing and some viewers need")
         noise = self._noise(ctx, raw, mesh)
-        support = self._sparse_support(ctx, raw, mesh)
+        support = self._sparse_support(mesh, support_points)
         if support.get("sparse_points_on_raw_mesh", 0) >= MIN_SUPPORT_POINTS \
                 and support["sparse_support_kept_percent"] < LOW_SUPPORT_PERCENT:
             ctx.warn(f"the kept mesh is near only {support['sparse_support_kept_percent']} % of the sparse points "
-                     "near the raw one: part of the object may have been cut away (a ground found inside it, or a "
-                     "part taken for a floater); try --set cleanup.ground=none or a larger cleanup.centre_radius")
+                     "near the raw one: part of the object may have been cut away (with a support, or taken for a "
+                     "floater; the manifest's isolation_candidates score each cut); try a larger "
+                     "cleanup.centre_radius or --set cleanup.ground=none")
         return {**noise, **ground, **support, "faces": int(len(mesh.faces)), "budget": budget,
                 "raw_faces": int(len(raw.faces)),
                 "components": stats.components, "components_kept": stats.kept_components,
@@ -86,55 +86,55 @@ class CleanupStage(Stage):
 
     @staticmethod
     def _isolate(ctx: StageContext, raw, params: CleanupParams):
-        """The ground from the sparse points (normalize) or, for captures with given poses and no
-        sparse points, the largest plane of the mesh below the centre with the cameras above it;
-        none with `ground=none`."""
+        """Cut each candidate support (`mesh/supports.py`), score the cuts by the sparse points they
+        keep and their compactness, keep the best; `ground` other than auto forces one."""
         import numpy as np
 
-        from capture2mesh.mesh.cleanup import find_ground_plane, isolate_object, isolate_on_plane
+        from capture2mesh.mesh.supports import Support, candidate_supports, choose, isolate, support_points
 
         transforms = json.loads(ctx.input("normalize", "transforms.json").read_text())
         cameras = np.array([np.asarray(frame["transform_matrix"])[:3, 3] for frame in transforms["frames"]])
         options = {"centre_radius": params.centre_radius, "ground_band": params.ground_band,
                    "close_bottom": params.close_bottom,
                    "camera_centres": cameras if params.floor_unseen_bottom else None}
-        if params.ground == "none":
-            return (*isolate_object(raw, None, **options), {"ground": "none (cleanup.ground=none)"})
-        normalization = json.loads(ctx.input("normalize", "normalization.json").read_text())
-        if normalization.get("ground_height_unit") is not None:
-            return (*isolate_object(raw, normalization["ground_height_unit"], **options), {"ground": "sparse points"})
-        plane = find_ground_plane(raw, cameras)
-        if plane is None:
-            ctx.warn("no ground found (no support plane in the sparse points, no large plane below the object "
-                     "in the mesh): only floaters and the background shell are removed")
-            return (*isolate_object(raw, None, **options), {"ground": "none"})
-        tilt = float(np.degrees(np.arccos(np.clip(plane.normal[2], -1, 1))))
-        ctx.log.info("ground plane from the mesh: normal %s, height %.3f, %.1f %% of the area",
-                     np.round(plane.normal, 3).tolist(), plane.height, 100 * plane.area_fraction)
-        return (*isolate_on_plane(raw, plane, **options),
-                {"ground": "mesh plane", "ground_area_percent": round(100 * plane.area_fraction, 1),
-                 "ground_tilt_deg": round(tilt, 1)})
+        sparse_ground = json.loads(ctx.input("normalize", "normalization.json").read_text()).get("ground_height_unit")
+        supports = candidate_supports(raw, cameras, sparse_ground) if params.ground != "none" \
+            else [Support("none", None)]
+        if params.ground in FORCED:
+            supports = [support for support in supports if support.name == FORCED[params.ground]]
+            if not supports:
+                raise StageFailed(f"cleanup.ground={params.ground}: this capture has no {FORCED[params.ground]} "
+                                  "support.", "Use cleanup.ground=auto (the tool chooses) or another support.")
+        points = support_points(raw, np.load(ctx.input("normalize", "points_unit.npz"))["xyz"], supports)
+        isolations = [isolate(raw, support, points, **options) for support in supports]
+        chosen, reason = choose(isolations)
+        for isolation in isolations:
+            ctx.log.info("support candidate %s", isolation.figures())
+        ctx.log.info("kept the cut at %s: %s", chosen.support.name, reason)
+        if params.ground == "auto" and len(supports) == 1:
+            ctx.warn("no support found (no ground in the sparse points, no large plane of the mesh with the "
+                     "cameras on one side): only floaters and the background shell are removed")
+        figures = {"ground": chosen.support.name if params.ground == "auto"
+                   else f"{chosen.support.name} (cleanup.ground={params.ground})",
+                   "isolation_candidates": [isolation.figures() for isolation in isolations],
+                   "isolation_choice": reason}
+        if chosen.support.plane is not None:
+            plane = chosen.support.figures()
+            figures["ground_tilt_deg"] = plane["tilt_from_up_deg"]
+            if "area_percent" in plane:
+                figures["ground_area_percent"] = plane["area_percent"]
+        return chosen.mesh, chosen.stats, figures, points
 
     @staticmethod
-    def _sparse_support(ctx: StageContext, raw, mesh) -> dict[str, Any]:
-        """Of the sparse points the raw mesh explains (inside the unit sphere, off the ground plane),
-        the share the kept mesh still explains: a mask-free check that no part of the object was
-        cut away. Points under the ground count, so a ground found too high shows here."""
-        import numpy as np
+    def _sparse_support(mesh, points) -> dict[str, Any]:
+        """Of the sparse points the raw mesh explains (inside the unit sphere, off every candidate
+        support plane), the share the kept mesh still explains: a mask-free check that no part of
+        the object was cut away."""
+        from capture2mesh.mesh.supports import kept_percent
 
-        from capture2mesh.evaluation.metrics import near_surface
-
-        points = np.load(ctx.input("normalize", "points_unit.npz"))["xyz"]
-        points = points[np.linalg.norm(points, axis=1) < 1.0]
-        ground = json.loads(ctx.input("normalize", "normalization.json").read_text()).get("ground_height_unit")
-        if ground is not None:
-            points = points[np.abs(points[:, 2] - ground) > SUPPORT_DISTANCE]
-        on_raw = points[near_surface(raw, points, SUPPORT_DISTANCE)]
-        if len(on_raw) == 0:
+        if len(points) == 0:
             return {}
-        kept = near_surface(mesh, on_raw, SUPPORT_DISTANCE)
-        return {"sparse_support_kept_percent": round(100.0 * float(kept.mean()), 1),
-                "sparse_points_on_raw_mesh": int(len(on_raw))}
+        return {"sparse_support_kept_percent": kept_percent(mesh, points), "sparse_points_on_raw_mesh": len(points)}
 
     @staticmethod
     def _noise(ctx: StageContext, raw, mesh) -> dict[str, Any]:

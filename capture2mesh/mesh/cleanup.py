@@ -142,13 +142,14 @@ def ground_remnants(mesh: trimesh.Trimesh, floor_top: float, lift: float = 0.08,
 
 def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, *, centre_radius: float, ground_band: float,
                    close_bottom: bool, shell_radius: float = 0.97, min_fraction: float = 0.01,
-                   camera_centres: np.ndarray | None = None,
+                   camera_centres: np.ndarray | None = None, cut_raised_ground: bool = True,
                    min_object_share: float = 0.02) -> tuple[trimesh.Trimesh, IsolationStats]:
     """In unit-sphere coordinates (z up): the components near the centre, above the ground.
 
     - faces with all vertices within `ground_band` of the ground plane (or below it) go, the plane
-      found on the mesh's own floor (`find_floor`), and so do flat faces of its raised patches and
-      the low bumps of the ground outside the object's footprint (`ground_remnants`);
+      found on the mesh's own floor (`find_floor`); with `cut_raised_ground`, so do flat faces of
+      its raised patches and the low bumps of the ground outside the object's footprint
+      (`ground_remnants`), which a plaque on a wall or a mat under the object would be too;
     - components reaching past `shell_radius` (the background shell) go; if that leaves nothing
       but parts under `min_object_share` of the faces while a component joined to the shell comes
       near the centre (the object is joined to the shell), the mesh is cut at `shell_radius` instead;
@@ -164,12 +165,15 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, *, centre
     floor, open_floor = None, None
     if ground_height is not None:
         floor = find_floor(mesh, ground_height)
+        if not cut_raised_ground:
+            floor = Floor(floor.height, floor.height)
         low = mesh.vertices[:, 2] < floor.height + ground_band
         on_ground = low[mesh.faces].all(axis=1)
         # Raised floor patches go too, but only their flat faces: the object's walls stay.
         near_top = (mesh.vertices[:, 2] < floor.top + ground_band)[mesh.faces].all(axis=1)
         on_ground |= near_top & (np.abs(mesh.face_normals[:, 2]) > 0.7)
-        on_ground |= ground_remnants(mesh, floor.top)
+        if cut_raised_ground:
+            on_ground |= ground_remnants(mesh, floor.top)
         ground_removed = int(on_ground.sum())
         if close_bottom:
             seen = on_ground & (mesh.face_normals[:, 2] > 0.9)  # the floor's top, not a slab's underside
