@@ -11,7 +11,7 @@ import numpy as np
 import trimesh
 
 from capture2mesh.errors import InputError
-from capture2mesh.evaluation.metrics import chamfer, cull_by_visual_hull, sample_surface, thin
+from capture2mesh.evaluation.metrics import chamfer, cull_by_visual_hull, dense_surface, sample_surface
 
 
 def load_mesh(path: Path) -> trimesh.Trimesh:
@@ -25,7 +25,7 @@ def load_mesh(path: Path) -> trimesh.Trimesh:
 
 
 def load_truth_points(path: Path, spacing: float) -> np.ndarray:
-    """GT as points: a point cloud as it is (thinned), a mesh sampled at `spacing`."""
+    """GT as points, dense as DTU's scans are: a point cloud as it is, a mesh's `dense_surface`."""
     try:
         loaded = trimesh.load(path, process=False)
     except Exception as error:
@@ -33,11 +33,11 @@ def load_truth_points(path: Path, spacing: float) -> np.ndarray:
     if isinstance(loaded, trimesh.Scene):
         loaded = loaded.to_geometry()
     if isinstance(loaded, trimesh.Trimesh) and len(loaded.faces):
-        return sample_surface(loaded, spacing)
+        return dense_surface(loaded, spacing)
     points = np.asarray(getattr(loaded, "vertices", []), dtype=np.float64)
     if len(points) == 0:
         raise InputError(f"{path} holds no points.", "Pass a PLY mesh or point cloud.")
-    return thin(points, spacing)
+    return points
 
 
 def load_cameras(path: Path, masks: Path | None) -> tuple[list[np.ndarray], np.ndarray, list[np.ndarray]]:

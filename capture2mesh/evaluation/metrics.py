@@ -1,6 +1,8 @@
 """Metrics of the Hi-NeuS paper (Sec. 4, "Evaluation criteria") and the DTU protocol.
 
-- Chamfer distance: sample the prediction's surface densely, thin it to a spacing, then accuracy =
+- Chamfer distance: sample the prediction's surface as DTUeval-python does (vertices and a grid on
+  each triangle, thinned by radius), take the ground truth dense (a scan's points as they are, a
+  mesh's vertices and triangle grids), then accuracy =
   mean nearest distance prediction → GT, completeness = GT → prediction, both ignoring (dropping,
   not clamping) distances beyond `max_dist`; overall = the mean of the two.
 - Visual-hull culling: project every vertex into every view and sample the (dilated) mask; a vertex
@@ -37,17 +39,52 @@ class ChamferResult:
 
 
 def sample_surface(mesh: trimesh.Trimesh, spacing: float, seed: int = 0) -> np.ndarray:
-    """Points on the surface about `spacing` apart: dense random samples thinned on a voxel grid."""
-    count = int(np.ceil(4.0 * mesh.area / spacing ** 2))
-    points, _ = trimesh.sample.sample_surface(mesh, max(count, 1), seed=seed)
-    return thin(points, spacing)
+    """Points on a predicted surface, as DTUeval-python samples a mesh: `dense_surface`, then
+    thinned so that no two points lie within `spacing` (`radius_downsample`)."""
+    return radius_downsample(dense_surface(mesh, spacing), spacing, seed)
 
 
-def thin(points: np.ndarray, spacing: float) -> np.ndarray:
-    """Keep one point per cubic cell of side `spacing` (a documented stand-in for DTU's radius thinning)."""
-    cells = np.floor(points / spacing).astype(np.int64)
-    _, first = np.unique(cells, axis=0, return_index=True)
-    return points[np.sort(first)]
+def dense_surface(mesh: trimesh.Trimesh, spacing: float) -> np.ndarray:
+    """The vertices and, on each triangle a, b, c (v1 = b − a, v2 = c − a), the grid points
+    a + (i + ½)/n1 · v1 + (j + ½)/n2 · v2 whose two fractions sum under 1, with
+    n_k = ⌊|v_k| / t⌋ and t = `spacing` · √(|v1| |v2| / |v1 × v2|): a cell of about spacing² of
+    area. Triangles smaller than a cell give their vertices only. Used as is for a ground-truth
+    mesh (a dense scan's equivalent)."""
+    triangles = mesh.triangles
+    v1, v2 = triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]
+    l1, l2 = np.linalg.norm(v1, axis=1), np.linalg.norm(v2, axis=1)
+    doubled_area = np.linalg.norm(np.cross(v1, v2), axis=1)
+    cell = np.full(len(triangles), np.inf)
+    sized = doubled_area > 0
+    cell[sized] = spacing * np.sqrt(l1[sized] * l2[sized] / doubled_area[sized])
+    counts = np.stack([np.floor(l1 / cell), np.floor(l2 / cell)], axis=1).astype(np.int64)
+    parts = [np.asarray(mesh.vertices, dtype=np.float64)]
+    grids, group = np.unique(counts, axis=0, return_inverse=True)
+    for index, (n1, n2) in enumerate(grids):
+        if n1 == 0 or n2 == 0:
+            continue  # the grid's first point already lies past the triangle
+        i, j = np.mgrid[:n1 + 1, :n2 + 1]
+        k1, k2 = ((i + 0.5) / n1).ravel(), ((j + 0.5) / n2).ravel()
+        inside = k1 + k2 < 1
+        rows = np.flatnonzero(group.ravel() == index)
+        points = (triangles[rows, 0][:, None] + k1[inside][None, :, None] * v1[rows][:, None]
+                  + k2[inside][None, :, None] * v2[rows][:, None])
+        parts.append(points.reshape(-1, 3))
+    return np.concatenate(parts)
+
+
+def radius_downsample(points: np.ndarray, radius: float, seed: int = 0, chunk: int = 65_536) -> np.ndarray:
+    """DTU's thinning: in a shuffled order, keep a point unless a point kept before lies within
+    `radius`; so no two kept points are within `radius`, and every point is within it of a kept one."""
+    points = points[np.random.default_rng(seed).permutation(len(points))]
+    tree = cKDTree(points)
+    keep = np.ones(len(points), bool)
+    for start in range(0, len(points), chunk):
+        for offset, neighbours in enumerate(tree.query_ball_point(points[start:start + chunk], radius, workers=-1)):
+            if keep[start + offset]:
+                keep[neighbours] = False
+                keep[start + offset] = True
+    return points[keep]
 
 
 def chamfer(predicted: np.ndarray, truth: np.ndarray, max_dist: float, tau: float,

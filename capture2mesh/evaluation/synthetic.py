@@ -22,7 +22,14 @@ import numpy as np
 import trimesh
 
 from capture2mesh.capture.alignment import pose_errors
-from capture2mesh.evaluation.metrics import chamfer, cull_by_visual_hull, projections_of, sample_surface, seen_points
+from capture2mesh.evaluation.metrics import (
+    chamfer,
+    cull_by_visual_hull,
+    dense_surface,
+    projections_of,
+    sample_surface,
+    seen_points,
+)
 
 
 def _cameras_and_masks(capture: Path) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -61,7 +68,7 @@ def grade(mesh_unit: trimesh.Trimesh, capture: Path, normalized_transforms: Path
     projections, masks = _cameras_and_masks(capture)
     culled = cull_by_visual_hull(mesh, projections, masks, dilation_px)
     spacing = diagonal / samples_per_diagonal
-    truth_points = sample_surface(truth, spacing)
+    truth_points = dense_surface(truth, spacing)
     unmasked = chamfer(sample_surface(mesh, spacing), truth_points, max_dist=0.2 * diagonal, tau=0.01 * diagonal)
     result = {"faces": culled.faces, "noise_percent": round(culled.noise_percent, 3),
               "noise_percent_area": round(culled.noise_percent_area, 3), "diagonal": round(diagonal, 4),

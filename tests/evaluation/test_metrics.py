@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import trimesh
+from scipy.spatial import cKDTree
 from typer.testing import CliRunner
 
 from capture2mesh.cli import app
@@ -32,7 +33,7 @@ def test_floaters_beyond_max_dist_leave_cd_alone_but_raise_noise():
     obj = sphere(1.0)
     floater = sphere(0.2, centre=(2.2, 0.0, 0.0))  # in the images, outside the hull
     noisy = trimesh.util.concatenate([obj, floater])
-    truth = sample_surface(obj, 0.02, seed=1)
+    truth = sample_surface(sphere(1.01), 0.02)
     clean_points = sample_surface(obj, 0.02)
     noisy_points = np.vstack([clean_points, sample_surface(floater, 0.02)])
     clean_cd = chamfer(clean_points, truth, max_dist=0.8, tau=0.05).overall
@@ -126,3 +127,38 @@ def test_sparse_support_drops_when_part_of_the_object_is_cut_away():
     top_half.apply_translation([0, 0, 0.5])  # the box cut at z = 0, its cut closed
     share = 100 * near_surface(top_half, points, 0.02).mean()
     assert 48 < share < 54  # the upper half's points, half the area, and a thin band below the cut
+
+
+def test_a_triangle_is_sampled_on_dtus_grid():
+    """Legs of 1 at a spacing of 0.1: cells of 0.1, grid points (i + ½, j + ½)/10 with i + j ≤ 8
+    (45 of them), plus the three vertices."""
+    from capture2mesh.evaluation.metrics import dense_surface
+
+    triangle = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]], process=False)
+    points = dense_surface(triangle, 0.1)
+    assert len(points) == 48
+    grid = points[3:, :2] * 10 - 0.5
+    assert np.allclose(grid, np.round(grid)) and (np.round(grid).sum(axis=1) <= 8).all()
+    assert len(dense_surface(triangle, 2.0)) == 3  # smaller than a cell: the vertices only
+
+
+def test_the_radius_thinning_keeps_points_apart_and_covers_every_point():
+    from capture2mesh.evaluation.metrics import dense_surface, radius_downsample
+
+    dense = dense_surface(sphere(1.0), 0.01)
+    kept = radius_downsample(dense, 0.05, chunk=1000)
+    closest_other = cKDTree(kept).query(kept, 2)[0][:, 1]
+    assert closest_other.min() > 0.05  # no two kept points within the radius
+    assert cKDTree(kept).query(dense)[0].max() <= 0.05  # every point within it of a kept one
+    assert 0.05 * len(dense) > len(kept) > 0.5 * 4 * np.pi / (np.pi * 0.05 ** 2)  # thinned, and not to a few
+
+
+def test_a_mesh_graded_against_its_own_dense_points_is_off_by_a_fraction_of_the_spacing():
+    from capture2mesh.evaluation.metrics import dense_surface
+
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=10.0)  # DTU's millimetres, edges of ~1.2 mm
+    dense = dense_surface(mesh, 0.2)
+    assert len(dense) > 20 * len(mesh.vertices)  # the triangles' grids, not only the vertices
+    result = chamfer(sample_surface(mesh, 0.2), dense, max_dist=20.0, tau=1.0)
+    assert result.accuracy == 0.0  # the predicted samples are dense points
+    assert 0.0 < result.completeness < 0.1  # each dense point is within one spacing of a kept sample
