@@ -25,9 +25,9 @@ class CleanupParams:
     smooth_steps: int = setting(0, "Taubin smoothing iterations (0 = none).", minimum=0, maximum=100)
     close_bottom: bool = setting(True, "Close the object's foot, left open where the ground was cut away, with a "
                                        "flat cap on the floor (a watertight bottom).")
-    floor_unseen_bottom: bool = setting(True, "Set the object's bottom onto the floor where neither it nor the "
-                                              "floor under it is in any view (an unseen bottom comes out carved "
-                                              "off the floor); false keeps it as trained.")
+    floor_unseen_bottom: bool = setting(False, "Set the object's bottom onto the floor where neither it nor the "
+                                               "floor under it is in any view; a round bottom gets a curtain down "
+                                               "to the floor, so false keeps it as trained.")
 
 
 FORCED = {"points": "sparse points", "mesh": "mesh plane"}
