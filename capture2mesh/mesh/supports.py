@@ -12,7 +12,7 @@ support at all. Each is cut away (`cleanup.isolate_object`), then scored without
   sheet of table or wall kept with the object spreads it.
 
 The choice: of the candidates within `SUPPORT_TOLERANCE` points of the best support kept, the
-most compact. A capture without sparse points (given poses) takes the first candidate found.
+most compact (`SPREAD_TIE`). A capture without sparse points (given poses) takes the first candidate found.
 """
 
 from __future__ import annotations
@@ -31,6 +31,9 @@ close to a candidate support plane are that support's own and left out of the sc
 SUPPORT_TOLERANCE = 2.0
 """Candidates keeping within this many percentage points of the best support kept are equals;
 the most compact of them is chosen (sparse points near a cut's edge come and go by about this)."""
+SPREAD_TIE = 0.01
+"""Spreads within this share of the smallest are a tie, which goes to the first in order of preference
+(a plane's two cuts often differ by a few faces)."""
 SAME_PLANE_DEG, SAME_PLANE_DISTANCE = 10.0, 0.05
 """A mesh plane this close in angle and height (unit radii) to the sparse points' ground is that ground."""
 
@@ -127,7 +130,8 @@ def choose(isolations: list[Isolation]) -> tuple[Isolation, str]:
         return found, "no sparse point to judge by: the first support found"
     best = max(iso.support_kept_percent for iso in judged)
     equals = [iso for iso in judged if iso.support_kept_percent >= best - SUPPORT_TOLERANCE]
-    chosen = min(equals, key=lambda iso: iso.spread)
+    least = min(iso.spread for iso in equals)
+    chosen = next(iso for iso in equals if iso.spread <= least * (1 + SPREAD_TIE))
     if len(equals) == 1:
         return chosen, "it keeps the most sparse support"
     return chosen, f"the most compact of those within {SUPPORT_TOLERANCE:g} points of the best sparse support"
