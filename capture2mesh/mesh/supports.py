@@ -31,9 +31,10 @@ close to a candidate support plane are that support's own and left out of the sc
 SUPPORT_TOLERANCE = 2.0
 """Candidates keeping within this many percentage points of the best support kept are equals;
 the most compact of them is chosen (sparse points near a cut's edge come and go by about this)."""
-SPREAD_TIE = 0.01
-"""Spreads within this share of the smallest are a tie, which goes to the first in order of preference
-(a plane's two cuts often differ by a few faces)."""
+SPREAD_TIE = 0.03
+"""Spreads within this share of the smallest are a tie, which goes to the first in order of preference:
+a cut that takes more than the plane must buy a clearly more compact object, as a base's lowest step
+is as low and flat as a raised patch of floor."""
 SAME_PLANE_DEG, SAME_PLANE_DISTANCE = 10.0, 0.05
 """A mesh plane this close in angle and height (unit radii) to the sparse points' ground is that ground."""
 
@@ -72,14 +73,15 @@ class Isolation:
 
 def candidate_supports(raw: trimesh.Trimesh, cameras: np.ndarray, sparse_ground: float | None) -> list[Support]:
     """The sparse points' ground (horizontal at `sparse_ground`), the mesh's own support plane
-    unless it is that same ground, each cut both ways, and no support; in this order of preference."""
+    unless it is that same ground, each cut as the plane alone and with its raised patches, and no
+    support; in this order of preference."""
     planes = []
     if sparse_ground is not None:
         planes.append(("sparse points", GroundPlane(np.array([0.0, 0.0, 1.0]), sparse_ground, 0.0)))
     plane = find_ground_plane(raw, cameras)
     if plane is not None and not (planes and _same_plane(plane, planes[0][1])):
         planes.append(("mesh plane", plane))
-    return [*(Support(name, plane, cut) for name, plane in planes for cut in (True, False)), Support("none", None)]
+    return [*(Support(name, plane, cut) for name, plane in planes for cut in (False, True)), Support("none", None)]
 
 
 def _same_plane(a: GroundPlane, b: GroundPlane) -> bool:
@@ -134,4 +136,5 @@ def choose(isolations: list[Isolation]) -> tuple[Isolation, str]:
     chosen = next(iso for iso in equals if iso.spread <= least * (1 + SPREAD_TIE))
     if len(equals) == 1:
         return chosen, "it keeps the most sparse support"
-    return chosen, f"the most compact of those within {SUPPORT_TOLERANCE:g} points of the best sparse support"
+    return chosen, (f"of the cuts within {SUPPORT_TOLERANCE:g} points of the best sparse support, the first within "
+                    f"{100 * SPREAD_TIE:g} % of the most compact")

@@ -109,8 +109,8 @@ def test_a_tie_in_compactness_goes_to_the_first_candidate():
     body = trimesh.creation.icosphere(subdivisions=3, radius=0.3)
     points = body.vertices[::3]
     plane = GroundPlane(np.array([0.0, 0.0, 1.0]), -0.5, 0.3)
-    first, second = (isolate(body, Support("sparse points", plane, cut), points, **OPTIONS) for cut in (True, False))
-    second.spread *= 0.999  # a few faces more compact
+    first, second = (isolate(body, Support("sparse points", plane, cut), points, **OPTIONS) for cut in (False, True))
+    second.spread *= 0.99  # a few faces more compact
     assert choose([first, second])[0] is first
     second.spread = first.spread * 0.9
     assert choose([first, second])[0] is second
