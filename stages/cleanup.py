@@ -120,7 +120,7 @@ class CleanupStage(Stage):
                    "isolation_choice": reason}
         if chosen.support.plane is not None:
             plane = chosen.support.figures()
-            figures["ground_tilt_deg"] = plane["tilt_from_up_deg"]
+            figures["ground_tilt_deg"], figures["ground_cut"] = plane["tilt_from_up_deg"], plane["cut"]
             if "area_percent" in plane:
                 figures["ground_area_percent"] = plane["area_percent"]
         return chosen.mesh, chosen.stats, figures, points

@@ -2,7 +2,7 @@
 
 Candidates: the ground the sparse points gave (normalize), the plane of the mesh holding the most
 area with every camera on one side of it (a table, a floor, a wall: any orientation), each cut
-with its raised patches and bumps or as the plane alone (a plaque or a mat on it stays), and no
+as the plane alone (a plaque or a mat on it stays) or with its raised patches and bumps, and no
 support at all. Each is cut away (`cleanup.isolate_object`), then scored without masks:
 
 - support kept: of the sparse points the raw mesh explains, off every candidate plane (those are
@@ -12,7 +12,8 @@ support at all. Each is cut away (`cleanup.isolate_object`), then scored without
   sheet of table or wall kept with the object spreads it.
 
 The choice: of the candidates within `SUPPORT_TOLERANCE` points of the best support kept, the
-most compact (`SPREAD_TIE`). A capture without sparse points (given poses) takes the first candidate found.
+first in order within `SPREAD_TIE` of the most compact. A capture without sparse points (given
+poses) has nothing to judge by and takes the first plane found, cut with its raised patches.
 """
 
 from __future__ import annotations
@@ -29,8 +30,8 @@ SUPPORT_DISTANCE = 0.02
 """A sparse point within this distance (unit radii) of a mesh counts as explained by it; points as
 close to a candidate support plane are that support's own and left out of the score."""
 SUPPORT_TOLERANCE = 2.0
-"""Candidates keeping within this many percentage points of the best support kept are equals;
-the most compact of them is chosen (sparse points near a cut's edge come and go by about this)."""
+"""Candidates keeping within this many percentage points of the best support kept are equals,
+told apart by compactness (sparse points near a cut's edge come and go by about this)."""
 SPREAD_TIE = 0.03
 """Spreads within this share of the smallest are a tie, which goes to the first in order of preference:
 a cut that takes more than the plane must buy a clearly more compact object, as a base's lowest step
@@ -128,8 +129,9 @@ def choose(isolations: list[Isolation]) -> tuple[Isolation, str]:
     """The candidate to keep and why (see the module docstring)."""
     judged = [iso for iso in isolations if iso.support_kept_percent is not None and len(iso.mesh.faces)]
     if not judged:
-        found = next((iso for iso in isolations if len(iso.mesh.faces)), isolations[0])
-        return found, "no sparse point to judge by: the first support found"
+        found = [iso for iso in isolations if len(iso.mesh.faces)] or isolations
+        planes = [iso for iso in found if iso.support.plane is not None and iso.support.cut_raised]
+        return (planes or found)[0], "no sparse point to judge by: the first plane found, with its raised patches"
     best = max(iso.support_kept_percent for iso in judged)
     equals = [iso for iso in judged if iso.support_kept_percent >= best - SUPPORT_TOLERANCE]
     least = min(iso.spread for iso in equals)

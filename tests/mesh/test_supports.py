@@ -99,10 +99,11 @@ def test_without_sparse_points_the_first_support_found_is_cut():
     body = trimesh.creation.icosphere(subdivisions=3, radius=0.3)
     plane = GroundPlane(np.array([0.0, 0.0, 1.0]), -0.2, 0.3)
     isolations = [isolate(body, support, np.zeros((0, 3)), **OPTIONS)
-                  for support in (Support("mesh plane", plane), Support("none", None))]
+                  for support in (Support("mesh plane", plane, False), Support("mesh plane", plane, True),
+                                  Support("none", None))]
     chosen, reason = choose(isolations)
-    assert chosen.support.name == "mesh plane" and chosen.support_kept_percent is None
-    assert "first support found" in reason
+    assert chosen is isolations[1] and chosen.support_kept_percent is None
+    assert "first plane found" in reason
 
 
 def test_a_tie_in_compactness_goes_to_the_first_candidate():
