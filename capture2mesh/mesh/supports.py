@@ -12,8 +12,9 @@ support at all. Each is cut away (`cleanup.isolate_object`), then scored without
   sheet of table or wall kept with the object spreads it.
 
 The choice: of the candidates within `SUPPORT_TOLERANCE` points of the best support kept, the
-first in order within `SPREAD_TIE` of the most compact. A capture without sparse points (given
-poses) has nothing to judge by and takes the first plane found, cut with its raised patches.
+first, unless a later one is clearly more compact and keeps as much support (`SPREAD_TIE`). A
+capture without sparse points (given poses) has nothing to judge by and takes the first plane
+found, cut with its raised patches.
 """
 
 from __future__ import annotations
@@ -29,13 +30,18 @@ from capture2mesh.mesh.cleanup import GroundPlane, IsolationStats, find_ground_p
 SUPPORT_DISTANCE = 0.02
 """A sparse point within this distance (unit radii) of a mesh counts as explained by it; points as
 close to a candidate support plane are that support's own and left out of the score."""
+SUPPORT_UNDER = 0.1
+"""Sparse points up to this far (unit radii) under a candidate plane are its own noise too: nothing of an
+object standing on a support lies under it, and a table's points scatter under its surface. A false
+support through the object still loses the object's points farther under it."""
 SUPPORT_TOLERANCE = 2.0
 """Candidates keeping within this many percentage points of the best support kept are equals,
 told apart by compactness (sparse points near a cut's edge come and go by about this)."""
-SPREAD_TIE = 0.03
-"""Spreads within this share of the smallest are a tie, which goes to the first in order of preference:
-a cut that takes more than the plane must buy a clearly more compact object, as a base's lowest step
-is as low and flat as a raised patch of floor."""
+SPREAD_TIE, SUPPORT_STEP = 0.03, 0.5
+"""A candidate later in the order of preference is taken over an earlier one only when it is more
+compact by this share and keeps its sparse support within this many points: a cut that takes more
+than the plane must buy a clearly more compact object and take no point of the object with it, as a
+base's lowest step is as low and flat as a raised patch of floor."""
 SAME_PLANE_DEG, SAME_PLANE_DISTANCE = 10.0, 0.05
 """A mesh plane this close in angle and height (unit radii) to the sparse points' ground is that ground."""
 
@@ -92,11 +98,13 @@ def _same_plane(a: GroundPlane, b: GroundPlane) -> bool:
 
 def support_points(raw: trimesh.Trimesh, points: np.ndarray, supports: list[Support]) -> np.ndarray:
     """The sparse points (unit coordinates) that judge a cut: inside the unit sphere, explained by
-    the raw mesh, and off every candidate plane."""
+    the raw mesh, and off every candidate plane (over it by `SUPPORT_DISTANCE`, under it by
+    `SUPPORT_UNDER`)."""
     points = points[np.linalg.norm(points, axis=1) < 1.0]
     for support in supports:
         if support.plane is not None:
-            points = points[np.abs(points @ support.plane.normal - support.plane.height) > SUPPORT_DISTANCE]
+            height = points @ support.plane.normal - support.plane.height
+            points = points[(height > SUPPORT_DISTANCE) | (height < -SUPPORT_UNDER)]
     return points[near_surface(raw, points, SUPPORT_DISTANCE)]
 
 
@@ -134,9 +142,12 @@ def choose(isolations: list[Isolation]) -> tuple[Isolation, str]:
         return (planes or found)[0], "no sparse point to judge by: the first plane found, with its raised patches"
     best = max(iso.support_kept_percent for iso in judged)
     equals = [iso for iso in judged if iso.support_kept_percent >= best - SUPPORT_TOLERANCE]
-    least = min(iso.spread for iso in equals)
-    chosen = next(iso for iso in equals if iso.spread <= least * (1 + SPREAD_TIE))
     if len(equals) == 1:
-        return chosen, "it keeps the most sparse support"
-    return chosen, (f"of the cuts within {SUPPORT_TOLERANCE:g} points of the best sparse support, the first within "
-                    f"{100 * SPREAD_TIE:g} % of the most compact")
+        return equals[0], "it keeps the most sparse support"
+    chosen = equals[0]
+    for later in equals[1:]:
+        if later.spread < chosen.spread * (1 - SPREAD_TIE) \
+                and later.support_kept_percent >= chosen.support_kept_percent - SUPPORT_STEP:
+            chosen = later
+    return chosen, (f"of the cuts within {SUPPORT_TOLERANCE:g} points of the best sparse support, the first that no "
+                    f"later one beats by {100 * SPREAD_TIE:g} % in compactness without losing sparse support")

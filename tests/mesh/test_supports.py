@@ -21,7 +21,7 @@ def _union_mesh(*distances, resolution: int = 96) -> trimesh.Trimesh:
     grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
     sdf = np.min([distance(grid) for distance in distances], axis=0).reshape((resolution,) * 3)
     vertices, faces, _, _ = marching_cubes(sdf, 0.0, spacing=(axis[1] - axis[0],) * 3)
-    return trimesh.Trimesh(vertices - 1.0, faces[:, ::-1], process=True)
+    return trimesh.Trimesh(vertices - 1.0, faces, process=True)
 
 
 def _box(centre, half):
@@ -51,16 +51,20 @@ def _isolations(raw, points, cameras, sparse_ground):
 
 
 def test_an_object_on_a_table_is_cut_from_the_table():
-    body = trimesh.creation.icosphere(subdivisions=4, radius=0.3)
-    body.apply_translation([0, 0, -0.05])
-    table = trimesh.creation.box(extents=[1.6, 1.6, 0.01])
-    table.apply_translation([0, 0, -0.355])
-    raw = trimesh.util.concatenate([body, table])
-    points = np.vstack([_surface_points(body, 400), _surface_points(table, 800, seed=1)])
-    chosen, _ = choose(_isolations(raw, points, _ring(), sparse_ground=-0.35))
+    """The table a slab joined to the object, as a reconstruction makes it; some of its sparse points
+    scatter under its surface, near the slab's underside: they are the table's, not the object's."""
+    raw = _union_mesh(_box([0, 0, -0.39], [2, 2, 0.04]), _ball([0, 0, -0.07], 0.3))
+    raw = raw.submesh([np.flatnonzero(np.linalg.norm(raw.triangles_center, axis=1) < 0.99)], append=True)
+    rng = np.random.default_rng(3)
+    under = np.column_stack([rng.uniform(-0.6, 0.6, (80, 2)), rng.uniform(-0.44, -0.42, 80)])
+    points = np.vstack([raw.vertices[::8], under])
+    isolations = _isolations(raw, points, _ring(), sparse_ground=-0.35)
+    chosen, _ = choose(isolations)
     assert chosen.support.name == "sparse points"
     assert np.abs(chosen.mesh.vertices[:, :2]).max() < 0.31  # the table is gone
-    assert len(chosen.mesh.faces) > 0.9 * len(body.faces)  # the object is kept, less its foot in the band
+    assert chosen.mesh.vertices[:, 2].max() > 0.22  # the object is kept (its top at 0.23)
+    none = next(iso for iso in isolations if iso.support.name == "none")
+    assert none.spread > 1.2 * chosen.spread  # with no cut, the table stays
 
 
 def test_a_plaque_on_a_wall_is_kept_and_the_wall_cut():
@@ -88,7 +92,7 @@ def test_a_false_ground_through_the_object_is_not_cut():
     body = trimesh.creation.icosphere(subdivisions=4, radius=0.4)
     raw = body
     points = _surface_points(body, 600)
-    isolations = _isolations(raw, points, _ring(height=0.2) * [1, 1, 1], sparse_ground=-0.1)
+    isolations = _isolations(raw, points, _ring(height=0.2), sparse_ground=-0.1)
     chosen, reason = choose(isolations)
     cut = next(iso for iso in isolations if iso.support.name == "sparse points")
     assert cut.support_kept_percent < 80
@@ -106,7 +110,7 @@ def test_without_sparse_points_the_first_support_found_is_cut():
     assert "first plane found" in reason
 
 
-def test_a_tie_in_compactness_goes_to_the_first_candidate():
+def test_a_later_cut_must_be_clearly_more_compact_and_keep_the_support():
     body = trimesh.creation.icosphere(subdivisions=3, radius=0.3)
     points = body.vertices[::3]
     plane = GroundPlane(np.array([0.0, 0.0, 1.0]), -0.5, 0.3)
@@ -115,3 +119,5 @@ def test_a_tie_in_compactness_goes_to_the_first_candidate():
     assert choose([first, second])[0] is first
     second.spread = first.spread * 0.9
     assert choose([first, second])[0] is second
+    second.support_kept_percent = first.support_kept_percent - 1.0  # it cut a part holding sparse points
+    assert choose([first, second])[0] is first
