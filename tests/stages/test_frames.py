@@ -8,6 +8,7 @@ import pytest
 from typer.testing import CliRunner
 
 from capture2mesh.cli import app
+from tests.conftest import requires_shared
 from tests.helpers import example_images, folder_from, video_from
 
 runner = CliRunner()
@@ -158,3 +159,34 @@ def test_a_bright_object_on_black_is_not_taken_for_a_badly_exposed_frame(tiny_ex
     assert result.exit_code == 0, result.output
     figures = json.loads((frames_folder(tmp_path / "w") / "manifest.json").read_text())["figures"]
     assert figures["rejected"]["underexposed"] == figures["rejected"]["overexposed"] == 0
+
+
+def _frames_figures(work) -> dict:
+    return json.loads((frames_folder(work) / "manifest.json").read_text())["figures"]
+
+
+def test_a_ten_frame_phone_capture_is_refused_with_the_count_it_needs(tmp_path):
+    images = requires_shared("data/real/co3d/chair/images")
+    result = run_frames(images, tmp_path / "w")
+    assert result.exit_code == 2
+    assert "holds 10 images" in result.output and "at least 20" in result.output
+    assert "Traceback" not in result.output and no_stage_done(tmp_path / "w")
+
+
+def test_a_bright_object_on_black_keeps_every_photo(tmp_path):
+    """The temple: a plaster model lit on a black cloth; exposure is judged on the object's pixels."""
+    images = requires_shared("data/real/temple_ring/images")
+    result = run_frames(images, tmp_path / "w")
+    assert result.exit_code == 0, result.output
+    figures = _frames_figures(tmp_path / "w")
+    assert figures["kept"] == figures["source_frames"] == 47
+    assert figures["rejected"]["overexposed"] == figures["rejected"]["underexposed"] == 0
+
+
+def test_a_real_phone_video_gives_its_frames(tmp_path):
+    video = requires_shared("data/real/apple_video/apple.mp4")
+    result = run_frames(video, tmp_path / "w")
+    assert result.exit_code == 0, result.output
+    figures = _frames_figures(tmp_path / "w")
+    assert figures["source_kind"] == "video" and figures["kept"] >= 45
+    assert figures["size"][0] > figures["size"][1]  # landscape, as filmed
