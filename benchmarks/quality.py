@@ -98,10 +98,11 @@ def _training(outcomes: dict, work: Path, masks: Path | None = None) -> dict:
             "psnr_masked_db": psnr["psnr_masked"]}
 
 
-def synthetic_rows(scene: str, capture: Path, work: Path, train: dict[str, str], export: bool = True) -> list[dict]:
-    """Both methods on a rendered capture: raw-mesh figures and, with `export`, the exported mesh's."""
+def synthetic_rows(scene: str, capture: Path, work: Path, train: dict[str, str], export: bool = True,
+                   variants: dict[str, dict[str, str]] = VARIANTS) -> list[dict]:
+    """Each method on a rendered capture: raw-mesh figures and, with `export`, the exported mesh's."""
     rows = []
-    for label, variant in VARIANTS.items():
+    for label, variant in variants.items():
         try:  # one method failing leaves the other's row
             seconds, outcomes = _run(capture / "video.mp4", work, {**train, **variant},
                                      until=None if export else "extract")
@@ -153,10 +154,11 @@ def dtu_hull(folder: Path) -> tuple[list, list]:
     return [world_mat @ scale_mat for world_mat in world_mats], masks
 
 
-def dtu_rows(scan: str, folder: Path, work: Path, train: dict[str, str]) -> list[dict]:
+def dtu_rows(scan: str, folder: Path, work: Path, train: dict[str, str],
+             variants: dict[str, dict[str, str]] = VARIANTS) -> list[dict]:
     rows = []
     projections, masks = dtu_hull(folder)
-    for label, variant in VARIANTS.items():
+    for label, variant in variants.items():
         seconds, outcomes = _run(folder, work, {**train, **variant}, until="extract")  # the paper grades the raw mesh
         raw = trimesh.load(outcomes["extract"].folder / "raw.ply", process=False)
         culled = cull_by_visual_hull(raw, projections, masks, dilation_px=12)

@@ -12,11 +12,11 @@
    Where it is wide enough its normal becomes up: gravity for an object on a support.
    An orbit need not be level (the example's, its elevation swinging between 20° and 35°, has
    its plane 3.4–4.1° off the vertical), and a tilted up tilts the export and the ground cut.
-4. Object: sparse points above the ground inside the look-at region, less the scattered ones (far
-   from their neighbours: a table's noise, a speck on the far wall); centre and radius from their
+4. Object: sparse points above the ground inside the look-at region; centre and radius from their
    robust percentiles, so the unit sphere holds the object with a margin, not the whole room.
    A small object filmed over a short arc has a few hundred points amid scatter that spans the
-   whole region; sized by the scatter, the object would fill a tenth of the sphere.
+   whole region (a table's noise): where leaving the scattered points out (far from their
+   neighbours) shrinks the extent by over a fifth, the object is sized without them.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ class Normalization:
     object_points: int
     """Sparse points the object's centre and radius come from."""
     scattered_points: int = 0
-    """Points above the ground in the look-at region left out as scattered (`clustered`)."""
+    """Points above the ground in the look-at region left out as scattered (`clustered`, `SCATTER_SHRINK`)."""
     up_from: str = "orbit"
     """Where up came from: the ground's normal ("ground"), the orbit ("orbit"), or the capture ("given")."""
     ground_tilt_deg: float | None = None
@@ -214,22 +214,37 @@ def normalize_scene(camera_centres: np.ndarray, viewing_directions: np.ndarray, 
             local = (points - look_at) @ rotation.T
     local = local[region]
     above = local[:, 2] > ground + 0.02 * distance if ground is not None else np.ones(len(local), bool)
-    clustered_points = clustered(local[above])
-    selected = local[above][clustered_points]
-    if len(selected) < 20:  # too few points: fall back to the look-at region around the axes
-        centre_local, half = np.zeros(3), 0.5 * look_at_fraction * distance
-    else:
-        lo, hi = np.percentile(selected, 2, axis=0), np.percentile(selected, 98, axis=0)
-        if ground is not None:
-            lo[2] = ground  # the object stands on the ground: include its foot
-        centre_local = (lo + hi) / 2
-        half = float(np.percentile(np.linalg.norm(selected - centre_local, axis=1), 98))
-        half = max(half, float(np.linalg.norm(hi - lo)) / 2)
+    candidates = local[above]
+    centre_local, half = _extent(candidates, ground, 0.5 * look_at_fraction * distance)
+    crowded = clustered(candidates)
+    centre_crowded, half_crowded = _extent(candidates[crowded], ground, half)
+    scattered = 0
+    if half_crowded < (1 - SCATTER_SHRINK) * half:  # the scatter, not the object, set the size
+        centre_local, half, scattered = centre_crowded, half_crowded, int((~crowded).sum())
     radius = margin * half
     centre = look_at + rotation.T @ centre_local
     ground_unit = (ground - centre_local[2]) / radius if ground is not None else None
-    return Normalization(centre, up, radius, rotation, ground_unit, len(selected),
-                         int((~clustered_points).sum()), up_from, tilt)
+    return Normalization(centre, up, radius, rotation, ground_unit, len(candidates) - scattered, scattered,
+                         up_from, tilt)
+
+
+SCATTER_SHRINK = 0.2
+"""The object is sized without its scattered points only where that shrinks it by more than this share:
+the scatter then spans the region (a small object over a large table); elsewhere a few stray points
+move the robust extent by a few percent, and the extent of all points stands."""
+
+
+def _extent(points: np.ndarray, ground: float | None, fallback_half: float) -> tuple[np.ndarray, float]:
+    """Centre and half-size of the object's points (robust percentiles; down to the ground where
+    there is one); with under 20 points, the look-at point and `fallback_half`."""
+    if len(points) < 20:
+        return np.zeros(3), fallback_half
+    lo, hi = np.percentile(points, 2, axis=0), np.percentile(points, 98, axis=0)
+    if ground is not None:
+        lo[2] = ground  # the object stands on the ground: include its foot
+    centre = (lo + hi) / 2
+    half = float(np.percentile(np.linalg.norm(points - centre, axis=1), 98))
+    return centre, max(half, float(np.linalg.norm(hi - lo)) / 2)
 
 
 def clustered(points: np.ndarray, neighbours: int = 8, spread: float = 3.0) -> np.ndarray:
