@@ -70,8 +70,8 @@ def plot(rows: list[dict], path: Path) -> None:
         left.plot(minutes, psnr, marker="o", label=" ".join(key))
         if any(r.get("masked_cd_pct_diag") is not None for r in chosen):
             right.plot(minutes, [r.get("masked_cd_pct_diag") for r in chosen], marker="o", label=" ".join(key))
-    left.set(xlabel="training minutes", ylabel="held-out PSNR, masked where masks exist (dB)")
-    right.set(xlabel="training minutes", ylabel="masked Chamfer of the raw mesh (% of the diagonal)")
+    left.set(xlabel="training minutes", ylabel="held-out PSNR, masked if masks (dB)")
+    right.set(xlabel="training minutes", ylabel="raw mesh masked Chamfer (% diag.)")
     for axis in (left, right):
         axis.grid(alpha=0.3)
         axis.legend(fontsize=7)
