@@ -27,3 +27,9 @@ def test_ground_none_cuts_no_ground(tiny_example, tmp_path):
     kept_whole = cleanup_figures(video, tmp_path / "work", "cleanup.ground=none")
     assert kept_whole["ground"] == "none (cleanup.ground=none)"
     assert kept_whole["ground_faces_removed"] == 0 and kept_whole["bottom_loops_closed"] == 0
+    # every candidate is scored in the manifest, and a support can be forced
+    assert {c["support"] for c in automatic["isolation_candidates"]} >= {"sparse points", "none"}
+    assert "sparse support" in automatic["isolation_choice"]
+    forced = cleanup_figures(video, tmp_path / "work", "cleanup.ground=points")
+    assert forced["ground"] == "sparse points (cleanup.ground=points)"
+    assert {c["support"] for c in forced["isolation_candidates"]} == {"sparse points"}
