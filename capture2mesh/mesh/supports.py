@@ -2,7 +2,7 @@
 
 Candidates: the ground the sparse points gave (normalize), the plane of the mesh holding the most
 area with every camera on one side of it (a table, a floor, a wall: any orientation), each cut
-as the plane alone (a plaque or a mat on it stays) or with its raised patches and bumps, and no
+with its raised patches and bumps or as the plane alone (a plaque or a mat on it stays), and no
 support at all. Each is cut away (`cleanup.isolate_object`), then scored without masks:
 
 - support kept: of the sparse points the raw mesh explains, off every candidate plane (those are
@@ -39,9 +39,7 @@ SUPPORT_TOLERANCE = 2.0
 told apart by compactness (sparse points near a cut's edge come and go by about this)."""
 SPREAD_TIE, SUPPORT_STEP = 0.03, 0.5
 """A candidate later in the order of preference is taken over an earlier one only when it is more
-compact by this share and keeps its sparse support within this many points: a cut that takes more
-than the plane must buy a clearly more compact object and take no point of the object with it, as a
-base's lowest step is as low and flat as a raised patch of floor."""
+compact by this share and keeps its sparse support within this many points."""
 SAME_PLANE_DEG, SAME_PLANE_DISTANCE = 10.0, 0.05
 """A mesh plane this close in angle and height (unit radii) to the sparse points' ground is that ground."""
 
@@ -80,7 +78,7 @@ class Isolation:
 
 def candidate_supports(raw: trimesh.Trimesh, cameras: np.ndarray, sparse_ground: float | None) -> list[Support]:
     """The sparse points' ground (horizontal at `sparse_ground`), the mesh's own support plane
-    unless it is that same ground, each cut as the plane alone and with its raised patches, and no
+    unless it is that same ground, each cut with its raised patches and as the plane alone, and no
     support; in this order of preference."""
     planes = []
     if sparse_ground is not None:
@@ -88,7 +86,7 @@ def candidate_supports(raw: trimesh.Trimesh, cameras: np.ndarray, sparse_ground:
     plane = find_ground_plane(raw, cameras)
     if plane is not None and not (planes and _same_plane(plane, planes[0][1])):
         planes.append(("mesh plane", plane))
-    return [*(Support(name, plane, cut) for name, plane in planes for cut in (False, True)), Support("none", None)]
+    return [*(Support(name, plane, cut) for name, plane in planes for cut in (True, False)), Support("none", None)]
 
 
 def _same_plane(a: GroundPlane, b: GroundPlane) -> bool:
