@@ -1,11 +1,12 @@
 """The quality curve: what each minute of training buys, per scene, at the preview preset's sizes.
 
-    python benchmarks/curve.py [--minutes 2 5 10 20] [--scene example ...] [--plain] [--work DIR]
+    python benchmarks/curve.py [--minutes 2 5 10 20] [--scene example ...] [--plain] [--sizes quality] [--work DIR]
 
 Each scene is trained with `--minutes N` for each budget (Hi-NeuS; with --plain the plain backbone
 too) and graded as the quality bench grades it: masked and unmasked PSNR on held-out views, masked and
 unmasked Chamfer of the raw mesh and export completeness (synthetic scenes, exact ground truth),
-Noise% of the raw mesh (scenes with masks), PSNR alone for the real capture. Writes
+Noise% of the raw mesh (scenes with masks), PSNR alone for the real capture. `--sizes quality` trains
+on the quality preset's finer grid instead (so `--minutes 15 --sizes quality` is the quality preset). Writes
 benchmarks/results/<date>-<host>-curve-<commit>.{md,json} and a PNG of quality against minutes.
 """
 
@@ -33,10 +34,21 @@ COLUMNS = ("psnr_holdout_db", "psnr_masked_db", "unmasked_cd_pct_diag", "masked_
            "export_completeness_1pct", "train_s")
 
 
-def scene_rows(scene: str, minutes: float, work_root: Path, variants: dict) -> list[dict]:
+def sizes(preset: str) -> dict[str, str]:
+    """The training settings of `preset` that differ from preview's, without its budget."""
+    from capture2mesh.pipelines.quality import PIPELINE
+
+    if preset == "preview":
+        return {}
+    train = next(step.params for step in PIPELINE.steps if step.stage.name == "train")
+    return {key: str(value) for key, value in train.items() if key != "minutes"}
+
+
+def scene_rows(scene: str, minutes: float, work_root: Path, variants: dict, preset: str = "preview") -> list[dict]:
     """One scene at one budget: the quality bench's rows, labelled with the budget."""
-    train, label = {"minutes": f"{minutes:g}"}, f"{scene}, {minutes:g} min"
-    work = work_root / f"work-{scene}-{minutes:g}"
+    train = {**sizes(preset), "minutes": f"{minutes:g}"}
+    label = f"{scene}, {minutes:g} min" + ("" if preset == "preview" else f", {preset} sizes")
+    work = work_root / (f"work-{scene}-{minutes:g}" + ("" if preset == "preview" else f"-{preset}"))
     if scene in ("example", *quality.MESHES):
         capture = work_root / f"capture-{scene}"
         if not (capture / "video.mp4").exists():
@@ -84,6 +96,8 @@ def main() -> None:
     parser.add_argument("--minutes", type=float, nargs="+", default=[2.0, 5.0, 10.0, 20.0])
     parser.add_argument("--scene", action="append", choices=SCENES, help="Only this scene (repeatable).")
     parser.add_argument("--plain", action="store_true", help="Train the plain backbone at each budget too.")
+    parser.add_argument("--sizes", choices=("preview", "quality"), default="preview",
+                        help="Train on this preset's sizes (grid, rays) at each budget.")
     parser.add_argument("--work", type=Path, default=Path("/tmp/curve-bench"))
     args = parser.parse_args()
     variants = quality.VARIANTS if args.plain else {"Hi-NeuS (ngp)": quality.VARIANTS["Hi-NeuS (ngp)"]}
@@ -91,14 +105,14 @@ def main() -> None:
     for scene in args.scene or SCENES:
         for minutes in args.minutes:
             try:
-                rows += scene_rows(scene, minutes, args.work, variants)
+                rows += scene_rows(scene, minutes, args.work, variants, args.sizes)
             except UserFacingError as error:
                 rows.append({"benchmark": f"{scene}, {minutes:g} min", "scene": scene, "minutes": minutes,
                              "error": error.paragraph()})
     commit, date = _commit(), time.strftime("%Y-%m-%dT%H:%M:%S%z")
     stem = RESULTS / f"{time.strftime('%Y-%m-%d')}-{socket.gethostname()}-curve-{commit}"
     plot(rows, stem.with_suffix(".png"))
-    lines = [f"# Quality against training minutes, preview preset's sizes, {date}", "", f"- machine: {machine()}",
+    lines = [f"# Quality against training minutes, {args.sizes} preset's sizes, {date}", "", f"- machine: {machine()}",
              f"- commit: {commit}", f"- command: `python {' '.join(sys.argv)}`", f"- plot: `{stem.name}.png`", "",
              "| scene, budget: method | " + " | ".join(COLUMNS) + " |", "|---" * (len(COLUMNS) + 1) + "|"]
     for row in rows:
