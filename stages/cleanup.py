@@ -40,7 +40,7 @@ the bench's exports keep 96.9–100 %; the watch photos' clock, cut at a false g
 class CleanupStage(Stage):
     name = "cleanup"
     # 17: small holes closed after decimation too; 18: candidate supports, scored; 19, 20: their order
-    version = "20"
+    version = "21"
     summary = "Remove ground, floaters and background shell; repair; decimate to the detail budget."
     Params = CleanupParams
     inputs = ("extract", "normalize", "frames")

@@ -15,6 +15,8 @@ from capture2mesh.capture.normalize import rotation_to_z
 
 DETAIL_BUDGETS = {"xr": 10_000, "preview": 25_000, "reduced": 50_000, "medium": 100_000, "full": 250_000}
 """Face budgets of the detail presets (Apple Object Capture's levels; headsets want ≤ 10k–50k)."""
+OBJECT_POINT_RADIUS = 0.03
+"""A raised ground face this close (unit radii) to a sparse point of the object is the object's."""
 
 
 @dataclass
@@ -143,13 +145,16 @@ def ground_remnants(mesh: trimesh.Trimesh, floor_top: float, lift: float = 0.08,
 def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, *, centre_radius: float, ground_band: float,
                    close_bottom: bool, shell_radius: float = 0.97, min_fraction: float = 0.01,
                    camera_centres: np.ndarray | None = None, cut_raised_ground: bool = True,
-                   min_object_share: float = 0.02) -> tuple[trimesh.Trimesh, IsolationStats]:
+                   object_points: np.ndarray | None = None, min_object_share: float = 0.02,
+                   ) -> tuple[trimesh.Trimesh, IsolationStats]:
     """In unit-sphere coordinates (z up): the components near the centre, above the ground.
 
     - faces with all vertices within `ground_band` of the ground plane (or below it) go, the plane
       found on the mesh's own floor (`find_floor`); with `cut_raised_ground`, so do flat faces of
       its raised patches and the low bumps of the ground outside the object's footprint
-      (`ground_remnants`), which a plaque on a wall or a mat under the object would be too;
+      (`ground_remnants`), which a plaque on a wall or a mat under the object would be too; a
+      raised face within `OBJECT_POINT_RADIUS` of one of `object_points` (sparse points off the
+      ground, the object's own) stays: a base's step is raised ground that SfM saw;
     - components reaching past `shell_radius` (the background shell) go; if that leaves nothing
       but parts under `min_object_share` of the faces while a component joined to the shell comes
       near the centre (the object is joined to the shell), the mesh is cut at `shell_radius` instead;
@@ -171,9 +176,13 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, *, centre
         on_ground = low[mesh.faces].all(axis=1)
         # Raised floor patches go too, but only their flat faces: the object's walls stay.
         near_top = (mesh.vertices[:, 2] < floor.top + ground_band)[mesh.faces].all(axis=1)
-        on_ground |= near_top & (np.abs(mesh.face_normals[:, 2]) > 0.7)
+        raised = near_top & (np.abs(mesh.face_normals[:, 2]) > 0.7)
         if cut_raised_ground:
-            on_ground |= ground_remnants(mesh, floor.top)
+            raised |= ground_remnants(mesh, floor.top)
+        if object_points is not None and len(object_points):
+            near, _ = cKDTree(object_points).query(mesh.triangles_center, distance_upper_bound=OBJECT_POINT_RADIUS)
+            raised &= ~np.isfinite(near)
+        on_ground |= raised
         ground_removed = int(on_ground.sum())
         if close_bottom:
             seen = on_ground & (mesh.face_normals[:, 2] > 0.9)  # the floor's top, not a slab's underside
@@ -326,8 +335,9 @@ def isolate_on_plane(mesh: trimesh.Trimesh, plane: GroundPlane,
     rotation[:3, :3] = rotation_to_z(plane.normal)
     upright = mesh.copy()
     upright.apply_transform(rotation)
-    if options.get("camera_centres") is not None:
-        options["camera_centres"] = options["camera_centres"] @ rotation[:3, :3].T
+    for key in ("camera_centres", "object_points"):
+        if options.get(key) is not None:
+            options[key] = options[key] @ rotation[:3, :3].T
     kept, stats = isolate_object(upright, plane.height, **options)
     if len(kept.faces):
         kept.apply_transform(rotation.T)

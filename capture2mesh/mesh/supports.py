@@ -122,6 +122,7 @@ def spread(mesh: trimesh.Trimesh) -> float:
 
 def isolate(raw: trimesh.Trimesh, support: Support, points: np.ndarray, **options) -> Isolation:
     """Cut `support` away (isolate_object's `options`) and score what is left."""
+    options = {**options, "object_points": points}
     if support.plane is None:
         mesh, stats = isolate_object(raw, None, **options)
     elif support.name == "sparse points":

@@ -121,3 +121,17 @@ def test_a_later_cut_must_be_clearly_more_compact_and_keep_the_support():
     assert choose([first, second])[0] is second
     second.support_kept_percent = first.support_kept_percent - 1.0  # it cut a part holding sparse points
     assert choose([first, second])[0] is first
+
+
+def test_a_base_step_with_sparse_points_is_kept_with_the_object():
+    """A body on a wider, low base step (0.06 over the floor, 0.15 proud of the body) on a floor slab:
+    the step is low and outside the body's footprint, like a bump of the ground, but SfM saw it."""
+    floor, step = _box([0, 0, -0.39], [2, 2, 0.04]), _box([0, 0, -0.32], [0.45, 0.45, 0.03])
+    raw = _union_mesh(floor, step, _box([0, 0, -0.05], [0.3, 0.3, 0.25]))
+    raw = raw.submesh([np.flatnonzero(np.linalg.norm(raw.triangles_center, axis=1) < 0.99)], append=True)
+    isolations = _isolations(raw, raw.vertices[::4], _ring(), sparse_ground=-0.35)
+    chosen, _ = choose(isolations)
+    assert chosen.support.name == "sparse points" and chosen.support.cut_raised
+    reach = np.abs(chosen.mesh.vertices[:, :2]).max(axis=0)
+    assert (reach > 0.43).all() and (reach < 0.5).all()  # the step whole (its edge at 0.45), the floor gone
+    assert chosen.support_kept_percent > 99
