@@ -1,4 +1,4 @@
-"""Helpers shared by tests: make videos and image folders from arrays."""
+"""Helpers shared by tests: make videos and image folders from arrays, and simple meshes."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import trimesh
 
 from capture2mesh.synthetic.render import write_video
 
@@ -44,3 +45,11 @@ def marker_example(folder: Path, frames: int, side: float, pattern: str, marker_
     render_example(folder, ExampleSpec(frames=frames, supersample=1, marker_size=side, marker_pattern=pattern,
                                        marker_id=marker_id))
     return folder
+
+
+def one_sided_floor(height: float, size: float) -> trimesh.Trimesh:
+    """A square floor at `height`, `size` wide, facing up only, as a reconstruction's floor."""
+    floor = trimesh.creation.box(extents=(size, size, 0.01)).subdivide()
+    floor.apply_translation([0, 0, height - 0.005])
+    floor.update_faces(floor.face_normals[:, 2] > 0.9)  # one-sided, as a reconstruction's floor
+    return floor

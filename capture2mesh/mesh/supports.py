@@ -25,7 +25,8 @@ import numpy as np
 import trimesh
 
 from capture2mesh.evaluation.metrics import near_surface
-from capture2mesh.mesh.cleanup import GroundPlane, IsolationStats, find_ground_plane, isolate_object, isolate_on_plane
+from capture2mesh.mesh.cleanup import IsolationStats, isolate_object, isolate_on_plane
+from capture2mesh.mesh.ground import GroundPlane, find_ground_plane
 
 SUPPORT_DISTANCE = 0.02
 """A sparse point within this distance (unit radii) of a mesh counts as explained by it; points as

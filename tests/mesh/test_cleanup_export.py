@@ -7,10 +7,10 @@ import pytest
 import trimesh
 
 from capture2mesh.mesh import cleanup
-from capture2mesh.mesh.cleanup import DETAIL_BUDGETS, find_floor, open_edges, repair_and_decimate
+from capture2mesh.mesh.cleanup import DETAIL_BUDGETS, open_edges, repair_and_decimate
 from capture2mesh.mesh.export import srgb_to_linear, to_export_frame, unit_normals, write
 from stages.cleanup import CleanupParams
-from tests.helpers import glb_vertex_colours
+from tests.helpers import glb_vertex_colours, one_sided_floor
 
 _STAGE = CleanupParams()
 isolate_object = functools.partial(cleanup.isolate_object, centre_radius=_STAGE.centre_radius,
@@ -72,39 +72,17 @@ def test_glb_is_y_up_on_the_ground_with_normals_and_linear_colours(tmp_path):
     assert b"NORMAL" in content and b"COLOR_0" in content and b'"baseColorFactor":[1.0,1.0,1.0,1.0]' in content
 
 
-def _floor(height: float, size: float) -> trimesh.Trimesh:
-    floor = trimesh.creation.box(extents=(size, size, 0.01)).subdivide()
-    floor.apply_translation([0, 0, height - 0.005])
-    floor.update_faces(floor.face_normals[:, 2] > 0.9)  # one-sided, as a reconstruction's floor
-    return floor
 
 
-def test_the_floor_is_found_on_the_meshes_own_ground_with_its_raised_patch():
-    body = trimesh.creation.icosphere(subdivisions=3, radius=0.3)
-    mound = [_floor(-0.36 + 0.004 * step, 0.9 - 0.05 * step) for step in range(1, 7)]  # rises to −0.336
-    scene = trimesh.util.concatenate([_floor(-0.36, 1.4), *mound, body])
-    floor = find_floor(scene, estimate=-0.39)
-    assert abs(floor.height - (-0.36)) < 0.005 and abs(floor.top - (-0.336)) < 0.006
-    # a flat plateau with a gap below it is not floor (the top of a box standing there, say)
-    plateau = find_floor(trimesh.util.concatenate([_floor(-0.36, 1.4), _floor(-0.32, 0.5)]), estimate=-0.39)
-    assert plateau.top < -0.35
-    # without a floor of any size nearby, the sparse-point estimate stands
-    assert find_floor(body, estimate=-0.39) == type(floor)(-0.39, -0.39)
 
 
-def test_the_floor_is_the_top_of_a_reconstructed_slab_not_its_larger_underside():
-    top = _floor(-0.36, 0.9)  # the ground the cameras see, thinned (as Hi-NeuS leaves it)
-    underside = _floor(-0.42, 1.4)
-    underside.invert()  # faces down: no camera sees it
-    floor = find_floor(trimesh.util.concatenate([top, underside]), estimate=-0.39)
-    assert abs(floor.height - (-0.36)) < 0.005
 
 
 def test_isolation_removes_a_raised_floor_patch_but_keeps_the_objects_walls():
     leg = trimesh.creation.cylinder(radius=0.05, height=0.6, sections=24)
     leg.apply_translation([0, 0, -0.36 + 0.3])  # stands on the floor
-    mound = [_floor(-0.36 + 0.004 * step, 0.6 - 0.05 * step) for step in range(1, 6)]
-    scene = trimesh.util.concatenate([_floor(-0.36, 1.4), *mound, leg])
+    mound = [one_sided_floor(-0.36 + 0.004 * step, 0.6 - 0.05 * step) for step in range(1, 6)]
+    scene = trimesh.util.concatenate([one_sided_floor(-0.36, 1.4), *mound, leg])
     kept, _ = isolate_object(scene, ground_height=-0.39)
     assert kept.bounds[0][2] < -0.33  # the leg's walls reach down near the floor
     flat_low = (np.abs(kept.face_normals[:, 2]) > 0.9) & (kept.triangles_center[:, 2] < -0.3)
@@ -116,7 +94,7 @@ def _tilted_scene(tilt_deg: float):
     from capture2mesh.capture.normalize import rotation_to_z
 
     body = trimesh.creation.icosphere(subdivisions=4, radius=0.3)
-    table = _floor(-0.35, 1.4).subdivide()
+    table = one_sided_floor(-0.35, 1.4).subdivide()
     scene = trimesh.util.concatenate([table, body])
     angle = np.radians(tilt_deg)
     normal = np.array([np.sin(angle), 0.0, np.cos(angle)])
@@ -129,7 +107,8 @@ def _tilted_scene(tilt_deg: float):
 
 
 def test_a_capture_without_sparse_points_finds_its_tilted_table_on_the_mesh():
-    from capture2mesh.mesh.cleanup import find_ground_plane, isolate_on_plane
+    from capture2mesh.mesh.cleanup import isolate_on_plane
+    from capture2mesh.mesh.ground import find_ground_plane
 
     scene, body, normal, cameras = _tilted_scene(35.0)
     plane = find_ground_plane(scene, cameras)
@@ -139,18 +118,6 @@ def test_a_capture_without_sparse_points_finds_its_tilted_table_on_the_mesh():
     assert len(kept.faces) == len(body.faces)  # the table is gone, the whole object is kept
     assert stats.ground_faces_removed >= len(scene.faces) - len(body.faces)
 
-
-def test_no_ground_plane_is_made_up_where_there_is_none():
-    from capture2mesh.mesh.cleanup import find_ground_plane
-
-    body = trimesh.creation.icosphere(subdivisions=4, radius=0.3)
-    azimuth = np.linspace(0, 2 * np.pi, 12, endpoint=False)
-    cameras = np.stack([2.5 * np.cos(azimuth), 2.5 * np.sin(azimuth), np.full(12, 1.2)], -1)
-    assert find_ground_plane(body, cameras) is None  # a sphere has no plane of any size
-    _, _, _, around = _tilted_scene(0.0)
-    below_too = np.concatenate([around, around * [1, 1, -1]])  # cameras on both sides of the table
-    scene, *_ = _tilted_scene(0.0)
-    assert find_ground_plane(scene, below_too) is None
 
 
 
@@ -171,18 +138,6 @@ def test_an_object_joined_to_the_background_shell_is_cut_from_it():
     assert not clear.cut_at_shell and len(whole.faces) == 5120
 
 
-def test_a_bumpy_ground_is_cut_away_from_the_object_even_under_its_overhang():
-    from capture2mesh.mesh.cleanup import ground_remnants
-
-    ground = _floor(-0.36, 1.8).subdivide().subdivide()
-    bumps = 0.03 * np.sin(9 * ground.vertices[:, 0]) * np.cos(7 * ground.vertices[:, 1])
-    ground.vertices[:, 2] += np.clip(bumps, 0, None)  # bumps up to 0.03 above the floor
-    body = trimesh.creation.icosphere(subdivisions=4, radius=0.3)
-    body.apply_translation([0, 0, -0.36 + 0.32])  # a round body: its sides overhang the ground
-    scene = trimesh.util.concatenate([ground, body])
-    remnant = ground_remnants(scene, floor_top=-0.36)
-    assert remnant[:len(ground.faces)].mean() > 0.97  # nearly all of the ground, under the body too
-    assert remnant[len(ground.faces):].mean() < 0.01  # nearly none of the body
 
 
 def test_a_mesh_with_small_holes_is_still_decimated_to_the_budget():
@@ -193,9 +148,9 @@ def test_a_mesh_with_small_holes_is_still_decimated_to_the_budget():
     assert open_edges(result) == 0 and result.is_watertight
 
 
-def test_the_foot_left_open_by_the_ground_cut_is_capped_on_the_floor():
+def test_the_foot_left_open_by_the_ground_cut_is_capped_on_theone_sided_floor():
     body = trimesh.creation.icosphere(subdivisions=5, radius=0.4)  # sunk 0.1 into the ground
-    ground = _floor(-0.3, 1.6).subdivide().subdivide().subdivide()
+    ground = one_sided_floor(-0.3, 1.6).subdivide().subdivide().subdivide()
     outside = np.linalg.norm(ground.triangles_center[:, :2], axis=1) > 0.4  # inside the body is solid
     ground.update_faces(outside)
     kept, stats = isolate_object(trimesh.util.concatenate([ground, body]), ground_height=-0.31)
@@ -219,7 +174,7 @@ def test_a_foot_pymeshlab_cannot_cap_is_capped_by_a_fan_not_a_failed_stage(monke
     import pymeshlab
 
     body = trimesh.creation.icosphere(subdivisions=4, radius=0.4)
-    ground = _floor(-0.3, 1.6).subdivide().subdivide().subdivide()
+    ground = one_sided_floor(-0.3, 1.6).subdivide().subdivide().subdivide()
     ground.update_faces(np.linalg.norm(ground.triangles_center[:, :2], axis=1) > 0.4)
     kept, stats = isolate_object(trimesh.util.concatenate([ground, body]), ground_height=-0.31)
     close_holes = pymeshlab.MeshSet.meshing_close_holes
@@ -238,7 +193,7 @@ def test_a_foot_pymeshlab_cannot_cap_is_capped_by_a_fan_not_a_failed_stage(monke
 def test_a_wall_round_open_floor_is_not_capped_over_the_floor_the_cameras_saw():
     ring = trimesh.creation.annulus(r_min=0.25, r_max=0.3, height=0.4, sections=64)
     ring.apply_translation([0, 0, -0.3 + 0.2])  # a tube standing on the floor, floor seen inside it
-    ground = _floor(-0.3, 1.6).subdivide().subdivide().subdivide()
+    ground = one_sided_floor(-0.3, 1.6).subdivide().subdivide().subdivide()
     under_wall = np.abs(np.linalg.norm(ground.triangles_center[:, :2], axis=1) - 0.275) < 0.03
     ground.update_faces(~under_wall)
     kept, stats = isolate_object(trimesh.util.concatenate([ground, ring]), ground_height=-0.31)
@@ -298,12 +253,13 @@ def test_a_ball_keeps_its_round_bottom_where_the_cameras_see_the_floor_under_it(
 
 def test_the_unseen_bottom_goes_onto_a_tilted_table_found_on_the_mesh():
     from capture2mesh.capture.normalize import rotation_to_z
-    from capture2mesh.mesh.cleanup import find_ground_plane, isolate_on_plane
+    from capture2mesh.mesh.cleanup import isolate_on_plane
+    from capture2mesh.mesh.ground import find_ground_plane
 
     normal = np.array([np.sin(np.radians(30)), 0.0, np.cos(np.radians(30))])
     tilt = np.eye(4)
     tilt[:3, :3] = rotation_to_z(normal).T  # +z → normal
-    scene = trimesh.util.concatenate([_floor(-0.3, 1.6).subdivide(), _dented_box(-0.3)])
+    scene = trimesh.util.concatenate([one_sided_floor(-0.3, 1.6).subdivide(), _dented_box(-0.3)])
     scene.apply_transform(tilt)
     cameras = _orbit() @ tilt[:3, :3].T
     plane = find_ground_plane(scene, cameras)
