@@ -3,7 +3,8 @@
     python benchmarks/real.py [--keep DIR] [--only NAME] [--no-plain]   # or: python benchmarks/run.py --real
 
 Per capture: registered frames, camera coverage, the support found, sparse support kept, held-out
-PSNR, export faces, stage times, and a picture of the export from four sides (vertex colours)
+PSNR, the raw mesh's faces and the share of them cleanup cut away (support, shell, floaters: the
+mask-free stand-in for Noise%), export faces, stage times, and a picture of the export from four sides (vertex colours)
 written beside the results file; plain backbone and Hi-NeuS side by side unless --no-plain. The
 temple's calibration grades our camera centres (after a similarity transform) and the export's
 size against its metric bounding box. A capture the tool refuses gives the message it printed.
@@ -70,11 +71,20 @@ def capture_row(name: str, method: str, seconds: float, stages: dict, refused: s
            "ground_found": normalize.get("ground_found"), "cleanup_ground": cleanup.get("ground"),
            "sparse_support_kept_percent": cleanup.get("sparse_support_kept_percent"),
            "psnr_holdout_db": round(train["psnr_holdout"], 2) if train.get("psnr_holdout") else None,
+           "raw_faces": cleanup.get("raw_faces"), "raw_cut_percent": _cut_percent(cleanup),
            "export_faces": figures.get("export", {}).get("faces"),
            "stage_s": {stage: manifest.get("duration_s") for stage, manifest in stages.items()}}
     if refused:
         row["refused"] = refused
     return row
+
+
+def _cut_percent(cleanup: dict) -> float | None:
+    """Share of the raw mesh's faces that cleanup cut away (support, background shell, floaters): where
+    there are no masks, what stands in for the paper's Noise% of the raw mesh."""
+    if not cleanup.get("raw_faces"):
+        return None
+    return round(100 * cleanup["faces_removed"] / cleanup["raw_faces"], 1)
 
 
 def turntable(export_ply: Path, picture: Path) -> None:
