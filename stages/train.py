@@ -45,6 +45,18 @@ def budget_figures(config: TrainConfig, result: Any) -> dict[str, Any]:
                          "refresh_every": config.hi_neus.refresh_every, "level_every": config.model.level_every}}
 
 
+def what_it_bought(psnr_by_step: list[dict]) -> str | None:
+    """The held-out PSNR the last quarter of the run added, in words: what its last minutes bought."""
+    if len(psnr_by_step) < 2:
+        return None
+    before, end = psnr_by_step[-2], psnr_by_step[-1]
+    gain = end["psnr_holdout"] - before["psnr_holdout"]
+    trend = ("still rising: a longer budget (--minutes) should buy more" if gain >= 0.5
+             else "levelling off" if gain < 0.1 else "rising slowly")
+    return (f"{gain:+.2f} dB of held-out PSNR ({before['psnr_holdout']:.2f} → {end['psnr_holdout']:.2f}) in the "
+            f"last {end['seconds'] - before['seconds']:.0f} s of training, {trend}")
+
+
 def kernel_backend(device_type: str) -> tuple[str, str | None]:
     """What runs the training's inner loops — 'cuda', 'compiled C kernels' or 'pytorch' (no C
     compiler: the same steps on PyTorch's own ops, about 5× slower) — and the warning for the last."""
@@ -61,13 +73,13 @@ def kernel_backend(device_type: str) -> tuple[str, str | None]:
 
 class TrainStage(Stage):
     name = "train"
-    version = "10"  # 10: the same model on any thread count (rounding moved from 9)
+    version = "11"  # 11: the held-out PSNR during the run (psnr_by_step, bought)
     summary = "Train the SDF and colour fields with Hi-NeuS (no masks)."
     Params = TrainParams
     inputs = ("normalize",)
     outputs = ("model.pt", "train_config.json", "train_log.jsonl", "previews/")
     gpu = True
-    key_figures = ("steps", "seconds", "samples_per_second", "psnr_holdout")
+    key_figures = ("steps", "seconds", "samples_per_second", "psnr_holdout", "bought")
 
     def run(self, ctx: StageContext, params: Any) -> dict[str, Any]:
         import torch
@@ -117,9 +129,13 @@ class TrainStage(Stage):
             shutil.copytree(previews, ctx.output("previews"))
         else:
             ctx.output_dir("previews")
+        bought = what_it_bought(result.psnr_by_step)
+        if bought:
+            ctx.log.info("training bought %s; held-out PSNR by step: %s", bought, result.psnr_by_step)
         return {"device": device.type, "backend": backend, "color_precision": config.model.color_precision,
                 "steps": result.steps, "seconds": result.seconds,
                 "samples_per_second": result.samples_per_second, "psnr_holdout": result.psnr_holdout,
+                "psnr_by_step": result.psnr_by_step, **({"bought": bought} if bought else {}),
                 "holdout_views": result.holdout_views, "inv_s": round(result.inv_s, 2),
                 "color_fraction": result.color_fraction,
                 "final_losses": result.losses, "resumed_from_step": result.resumed_from,
@@ -142,7 +158,7 @@ class TrainStage(Stage):
     def report(self, folder: Path, figures: dict[str, Any]) -> list[Section]:
         from capture2mesh.neural.plots import training_curves_png
 
-        rows = [(k, figures[k]) for k in ("steps", "seconds", "samples_per_second", "psnr_holdout", "inv_s",
+        rows = [(k, figures[k]) for k in ("steps", "seconds", "samples_per_second", "psnr_holdout", "bought", "inv_s",
                                            "pixels_outside_sphere_percent", "device")
                 if k in figures]
         previews = "".join(image_file(path, "normals", caption=f"step {int(path.stem.split('_')[1])}")

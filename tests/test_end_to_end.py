@@ -103,6 +103,7 @@ def test_example_capture_becomes_a_glb(default_example, tmp_path):
     page = report.read_text()
     assert "as exported, 30°" in page and "normals, 300°" in page and "/model.glb</td>" in page
     assert "psnr_holdout=" in page and not re.search(r"=\d+\.\d{4,}", page)  # figures rounded for reading
+    assert "bought=+" in page or "bought=-" in page  # what the last quarter of training added
     if CHROMIUM is None:
         pytest.skip("Debian's chromium is not installed (`make system-deps`)")
     loaded, total = images_loaded(report, "example-report.png")

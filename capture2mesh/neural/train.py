@@ -27,6 +27,9 @@ from capture2mesh.neural.rendering import eikonal_loss, render_rays
 from capture2mesh.neural.repeatable import fixed_order_mean
 
 CHECKPOINT = "checkpoint.pt"
+PSNR_CHECKS = (0.25, 0.5, 0.75)
+"""Fractions of the run at which the held-out PSNR is measured besides the end: what each part of the
+training bought (a few seconds of a CPU run)."""
 
 
 @dataclass
@@ -46,6 +49,8 @@ class TrainResult:
     """The config the run ended with: with a time budget, its step count and schedules as fitted."""
     first_estimate: int = 0
     """With a time budget, the step count the calibration first estimated (the schedules' scale)."""
+    psnr_by_step: list[dict] = field(default_factory=list)
+    """The held-out PSNR at each of PSNR_CHECKS passed in this run and at the end: step, seconds, dB."""
 
 
 def build_fields(config: TrainConfig, device: torch.device) -> Fields:
@@ -123,6 +128,9 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         config = pace.resumed(int(paced["steps"])) if paced and paced.get("scheduled_for") else pace.initial(config)
         if refinement is not None:
             refinement.config = config.hi_neus
+    evaluation = load_held_out(capture, held_out, config.psnr_max_side, device) if held_out else []
+    checks = [fraction for fraction in PSNR_CHECKS if fraction * config.steps > start]
+    psnr_by_step: list[dict] = []
     began, last = time.perf_counter(), {}
     step = start
     while step < config.steps:
@@ -184,20 +192,28 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
             config = pace.after(step, config)
             if refinement is not None:
                 refinement.config = config.hi_neus
+        if evaluation and checks and step >= checks[0] * config.steps and step < config.steps:
+            checks.pop(0)
+            psnr_by_step.append(_psnr_check(fields, evaluation, config, step, time.perf_counter() - began))
     seconds = time.perf_counter() - began
     steps_run = config.steps - start
     if preview:
         final = load_held_out(capture, held_out[:1], config.final_preview_max_side, device)[0]
         save_normal_map(resume_dir / "previews" / "final.png", normal_map(fields, final, config.render))
-    psnr = evaluate_psnr(fields, load_held_out(capture, held_out, config.psnr_max_side, device),
-                         config) if held_out else None
+    psnr = evaluate_psnr(fields, evaluation, config) if evaluation else None
+    if psnr is not None:
+        psnr_by_step.append({"step": config.steps, "seconds": round(seconds, 1), "psnr_holdout": round(psnr, 2)})
     return fields, TrainResult(
         config.steps, round(seconds, 2),
         round(steps_run * config.rays_per_step * samples_per_ray / max(seconds, 1e-9), 1),
         {k: round(v, 6) for k, v in last.items() if isinstance(v, float) and k != "color_fraction"},
         fields.variance.inv_s().detach().item(), round(last.get("color_fraction", 1.0), 3), psnr, len(held_out),
         start, history, round(100 * len(bank.missing) / len(bank.rgb), 1), config,
-        pace.first_estimate if pace is not None else 0)
+        pace.first_estimate if pace is not None else 0, psnr_by_step)
+
+
+def _psnr_check(fields: Fields, views: list[View], config: TrainConfig, step: int, seconds: float) -> dict:
+    return {"step": step, "seconds": round(seconds, 1), "psnr_holdout": round(evaluate_psnr(fields, views, config), 2)}
 
 
 def _keep_log_until(log_path: Path, step: int) -> None:

@@ -107,6 +107,21 @@ def test_the_held_out_psnr_of_a_model_is_the_same_at_every_evaluation(unit_captu
     assert figures[0] == figures[1]
 
 
+def test_the_held_out_psnr_is_measured_along_the_run_without_changing_the_model(unit_capture, tmp_path, monkeypatch):
+    from capture2mesh.neural import train as training
+
+    (tmp_path / "checked").mkdir(), (tmp_path / "unchecked").mkdir()
+    checked_fields, checked = train(unit_capture, tmp_path / "checked", TINY, torch.device("cpu"))
+    assert [row["step"] for row in checked.psnr_by_step] == [2, 3, 5, 6]  # at 25, 50, 75 % of 6 steps, and the end
+    assert checked.psnr_by_step[-1]["psnr_holdout"] == round(checked.psnr_holdout, 2)
+    assert all(a["seconds"] <= b["seconds"] for a, b in zip(checked.psnr_by_step, checked.psnr_by_step[1:]))
+    monkeypatch.setattr(training, "PSNR_CHECKS", ())
+    unchecked_fields, unchecked = train(unit_capture, tmp_path / "unchecked", TINY, torch.device("cpu"))
+    assert len(unchecked.psnr_by_step) == 1
+    for (name, mine), theirs in zip(checked_fields.state_dict().items(), unchecked_fields.state_dict().values()):
+        assert torch.equal(mine, theirs), name  # measuring draws nothing the training draws from
+
+
 class _Killed(Exception):
     pass
 

@@ -83,3 +83,17 @@ def test_a_train_config_json_of_the_earlier_field_names_still_loads():
     written["hi_neus"]["margin"] = written["hi_neus"].pop("geo_margin")  # as a cached training of version 10 wrote it
     written["inv_s_floor_end"] = written.pop("inv_s_floor")
     assert config_from_dict(written) == config
+
+
+def test_what_the_last_quarter_bought_is_said_in_dB_and_words():
+    from stages.train import what_it_bought
+
+    def curve(*psnr):
+        return [{"step": 100 * (i + 1), "seconds": 30.0 * (i + 1), "psnr_holdout": p} for i, p in enumerate(psnr)]
+
+    assert what_it_bought(curve(25.0)) is None  # the end alone: nothing to compare
+    said = what_it_bought(curve(21.0, 23.0, 24.0, 24.05))
+    assert said.startswith("+0.05 dB") and "24.00 → 24.05" in said and "last 30 s" in said and "levelling off" in said
+    assert "still rising" in what_it_bought(curve(18.0, 20.0, 21.0, 22.0)) and "--minutes" in what_it_bought(
+        curve(18.0, 20.0, 21.0, 22.0))
+    assert "rising slowly" in what_it_bought(curve(21.0, 23.0, 24.0, 24.3))
