@@ -164,7 +164,7 @@ def dtu_rows(scan: str, folder: Path, work: Path, train: dict[str, str],
         culled = cull_by_visual_hull(raw, projections, masks, dilation_px=12)
         row = {"benchmark": f"{scan}: {label}", "seconds": round(seconds, 1), **_training(outcomes, work),
                "noise_pct_raw": round(culled.noise_percent, 2), "raw_faces": culled.faces,
-               "paper": {method: {"noise_pct": v[0], "psnr": v[1]} for method, v in PAPER[scan].items()}}
+               "paper": {method: {"noise_pct": v[0], "psnr": v[1]} for method, v in PAPER[folder.name].items()}}
         try:  # the exported mesh: mask-free isolation on a capture without sparse points
             _, cleaned = _run(folder, work, {**train, **variant}, until="cleanup")
             mesh = trimesh.load(cleaned["cleanup"].folder / "mesh.ply", process=False)
