@@ -33,8 +33,8 @@ class NormalizeParams:
 class NormalizeStage(Stage):
     name = "normalize"
     # 6: camera coverage; 7: no support with points or cameras under it; 8: upright up; 9: no size; 10: shared K on top;
-    # 11: the object sized without scattered points; 12: only where they inflate it by over a fifth
-    version = "12"
+    # 11: the object sized without scattered points; 12: only where they inflate it by over a fifth; 13: view spacing
+    version = "13"
     summary = "Centre, orient (z up) and scale the capture so the object fills the unit sphere."
     Params = NormalizeParams
     inputs = ("poses",)

@@ -26,6 +26,7 @@ class Coverage:
     gap_from_first_view_deg: float  # where that arc's middle lies, round from the first camera
     elevation_min_deg: float
     elevation_max_deg: float
+    view_spacing_deg: float  # median angle, seen from the centre, from a camera to its nearest neighbour
     azimuth_deg: np.ndarray = field(repr=False)
     elevation_deg: np.ndarray = field(repr=False)
 
@@ -33,7 +34,8 @@ class Coverage:
         return {"azimuth_seen_percent": round(self.azimuth_seen_percent, 1),
                 "largest_unseen_arc_deg": round(self.largest_gap_deg, 1),
                 "elevation_min_deg": round(self.elevation_min_deg, 1),
-                "elevation_max_deg": round(self.elevation_max_deg, 1)}
+                "elevation_max_deg": round(self.elevation_max_deg, 1),
+                "view_spacing_deg": round(self.view_spacing_deg, 1)}
 
     def warnings(self) -> list[str]:
         """What a user should film again, in words; empty when the cameras go all round and see the top."""
@@ -60,7 +62,17 @@ def camera_coverage(unit_centres: np.ndarray) -> Coverage:
     return Coverage(azimuth_seen_percent=100.0 * float(np.minimum(gaps, SECTOR_DEG).sum()) / 360.0,
                     largest_gap_deg=float(gaps[widest]), gap_from_first_view_deg=float((middle - azimuth[0]) % 360.0),
                     elevation_min_deg=float(elevation.min()), elevation_max_deg=float(elevation.max()),
-                    azimuth_deg=azimuth, elevation_deg=elevation)
+                    view_spacing_deg=view_spacing(c), azimuth_deg=azimuth, elevation_deg=elevation)
+
+
+def view_spacing(centres: np.ndarray) -> float:
+    """Median angle (degrees), seen from the origin, between a camera and its nearest neighbour."""
+    if len(centres) < 2:
+        return 180.0
+    directions = centres / np.maximum(np.linalg.norm(centres, axis=1, keepdims=True), 1e-12)
+    cosines = directions @ directions.T
+    np.fill_diagonal(cosines, -1.0)
+    return float(np.median(np.degrees(np.arccos(np.clip(cosines.max(axis=1), -1, 1)))))
 
 
 def plot_coverage(path: Path, coverage: Coverage) -> None:

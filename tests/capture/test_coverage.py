@@ -17,6 +17,14 @@ def test_a_full_ring_looking_down_covers_every_side_and_the_top():
     assert coverage.elevation_max_deg == pytest.approx(30.0) and coverage.warnings() == []
 
 
+def test_the_view_spacing_is_the_angle_to_the_nearest_camera():
+    assert camera_coverage(ring(40, 0.0)).view_spacing_deg == pytest.approx(9.0)
+    assert camera_coverage(ring(20, 0.0)).view_spacing_deg == pytest.approx(18.0)
+    two_rings = np.concatenate([ring(20, 0.0), ring(20, 0.0, start_deg=9.0)])  # the second ring between the first's
+    assert camera_coverage(two_rings).view_spacing_deg == pytest.approx(9.0)
+    assert camera_coverage(ring(40, 60.0)).view_spacing_deg < 5  # near the pole a ring's cameras are closer
+
+
 def test_a_half_orbit_names_the_unseen_arc_behind_the_first_view():
     coverage = camera_coverage(ring(20, 25.0, start_deg=-90.0, span_deg=180.0))  # the front half only
     assert 50 < coverage.azimuth_seen_percent < 60  # 171° between the end cameras, 15° beyond each
