@@ -89,11 +89,14 @@ def run_segment_on_node(task: SegmentTask) -> SegmentResult:
     return result
 
 
-def _lost_node(error: Exception) -> dict[str, str | None]:
+def _lost_node(error: Exception, died: set[str]) -> dict[str, str | None]:
+    """The lost node, as Ray's error names it or, where it does not, the one node that died meanwhile
+    (`died`), and the error's first sentence."""
     message = str(error)
     node = re.search(r"node ID: ([0-9a-f]+)", message)
     first = message.splitlines()[0].split(". ")[0] if message else ""  # Ray's advice on where to look follows
-    return {"node": node.group(1) if node else None, "error": f"{type(error).__name__}: {first}"}
+    named = node.group(1) if node else (next(iter(died)) if len(died) == 1 else None)
+    return {"node": named, "error": f"{type(error).__name__}: {first}"}
 
 
 class RayExecutor:
@@ -138,6 +141,7 @@ class RayExecutor:
                    "scheduling_strategy": "SPREAD"}
         retries: list[dict] = []
         while not self._cancelled.is_set():
+            dead_before = self._dead_nodes()
             reference = self._remote.options(**request).remote(task)
             with self._lock:
                 self._running.add(reference)
@@ -148,7 +152,7 @@ class RayExecutor:
             except self._node_lost as error:
                 if self._cancelled.is_set():
                     break
-                retries.append(_lost_node(error))
+                retries.append(_lost_node(error, self._dead_nodes() - dead_before))
                 if len(retries) > NODE_RETRIES:
                     return SegmentResult(1, [], f"its node was lost {len(retries)} times; the last: "
                                          f"{retries[-1]['error']}", 0.0, node="", retries=retries)
@@ -160,6 +164,9 @@ class RayExecutor:
                 with self._lock:
                     self._running.discard(reference)
         return _interrupted()
+
+    def _dead_nodes(self) -> set[str]:
+        return {node["NodeID"] for node in self._ray.nodes() if not node["Alive"]}
 
     def cancel(self) -> None:
         self._cancelled.set()

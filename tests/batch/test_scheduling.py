@@ -146,6 +146,11 @@ def test_a_lost_node_is_recorded_by_its_id_and_the_first_sentence_of_rays_messag
         pass
 
     lost = executors._lost_node(NodeDiedError("Task failed because the node it was running on is dead. Node IP: "
-                                              "127.0.0.1, node ID: 20ba48c1. This can happen if the node was …"))
+                                              "127.0.0.1, node ID: 20ba48c1. This can happen if the node was …"),
+                                died={"ffff0000"})
     assert lost == {"node": "20ba48c1",
                     "error": "NodeDiedError: Task failed because the node it was running on is dead"}
+    # A message that names no node: the one node that died while the task ran is the one lost.
+    unnamed = NodeDiedError("The worker died unexpectedly while executing this task.")
+    assert executors._lost_node(unnamed, died={"ffff0000"})["node"] == "ffff0000"
+    assert executors._lost_node(unnamed, died={"ffff0000", "eeee0000"})["node"] is None  # which one: unknown
