@@ -72,12 +72,6 @@ def test_glb_is_y_up_on_the_ground_with_normals_and_linear_colours(tmp_path):
     assert b"NORMAL" in content and b"COLOR_0" in content and b'"baseColorFactor":[1.0,1.0,1.0,1.0]' in content
 
 
-
-
-
-
-
-
 def test_isolation_removes_a_raised_floor_patch_but_keeps_the_objects_walls():
     leg = trimesh.creation.cylinder(radius=0.05, height=0.6, sections=24)
     leg.apply_translation([0, 0, -0.36 + 0.3])  # stands on the floor
@@ -119,8 +113,6 @@ def test_a_capture_without_sparse_points_finds_its_tilted_table_on_the_mesh():
     assert stats.ground_faces_removed >= len(scene.faces) - len(body.faces)
 
 
-
-
 def test_an_object_joined_to_the_background_shell_is_cut_from_it():
     body = trimesh.creation.icosphere(subdivisions=4, radius=0.3)
     spike = int(np.argmax(body.vertices[:, 2]))
@@ -136,8 +128,6 @@ def test_an_object_joined_to_the_background_shell_is_cut_from_it():
     # an object clear of the shell is kept whole, with nothing cut
     whole, clear = isolate_object(trimesh.creation.icosphere(subdivisions=4, radius=0.3), ground_height=None)
     assert not clear.cut_at_shell and len(whole.faces) == 5120
-
-
 
 
 def test_a_mesh_with_small_holes_is_still_decimated_to_the_budget():
