@@ -69,9 +69,11 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, *, centre
         raised = near_top & (np.abs(mesh.face_normals[:, 2]) > 0.7)
         if cut_raised_ground:
             raised |= ground_remnants(mesh, floor.top)
-        if object_points is not None and len(object_points):
-            near, _ = cKDTree(object_points).query(mesh.triangles_center, distance_upper_bound=OBJECT_POINT_RADIUS)
-            raised &= ~np.isfinite(near)
+        if object_points is not None and len(object_points) and raised.any():
+            candidates = np.flatnonzero(raised)
+            near, _ = cKDTree(object_points).query(mesh.triangles_center[candidates],
+                                                   distance_upper_bound=OBJECT_POINT_RADIUS)
+            raised[candidates[np.isfinite(near)]] = False
         on_ground |= raised
         ground_removed = int(on_ground.sum())
         if close_bottom:

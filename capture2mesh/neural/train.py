@@ -194,7 +194,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
                 refinement.config = config.hi_neus
         if evaluation and checks and step >= checks[0] * config.steps and step < config.steps:
             checks.pop(0)
-            psnr_by_step.append(_psnr_check(fields, evaluation, config, step, time.perf_counter() - began))
+            psnr_by_step.append(_psnr_row(step, time.perf_counter() - began, evaluate_psnr(fields, evaluation, config)))
     seconds = time.perf_counter() - began
     steps_run = config.steps - start
     if preview:
@@ -202,7 +202,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         save_normal_map(resume_dir / "previews" / "final.png", normal_map(fields, final, config.render))
     psnr = evaluate_psnr(fields, evaluation, config) if evaluation else None
     if psnr is not None:
-        psnr_by_step.append({"step": config.steps, "seconds": round(seconds, 1), "psnr_holdout": round(psnr, 2)})
+        psnr_by_step.append(_psnr_row(config.steps, seconds, psnr))
     return fields, TrainResult(
         config.steps, round(seconds, 2),
         round(steps_run * config.rays_per_step * samples_per_ray / max(seconds, 1e-9), 1),
@@ -212,8 +212,8 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         pace.first_estimate if pace is not None else 0, psnr_by_step)
 
 
-def _psnr_check(fields: Fields, views: list[View], config: TrainConfig, step: int, seconds: float) -> dict:
-    return {"step": step, "seconds": round(seconds, 1), "psnr_holdout": round(evaluate_psnr(fields, views, config), 2)}
+def _psnr_row(step: int, seconds: float, psnr: float) -> dict:
+    return {"step": step, "seconds": round(seconds, 1), "psnr_holdout": round(psnr, 2)}
 
 
 def _keep_log_until(log_path: Path, step: int) -> None:
