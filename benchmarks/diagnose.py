@@ -103,7 +103,7 @@ def geo_push(work: Path, train_key: str, batches: int) -> None:
     bank, generator = RayBank(views), torch.Generator().manual_seed(3)
     buffer = hi_neus.GridBuffer(geo.buffer_resolution, device, geo.buffer_average)
     for _ in range(geo.refresh_every):  # one buffer window, as training fills it
-        origins, directions, _ = bank.sample(config.rays_per_step, generator)
+        origins, directions, _, _ = bank.sample(config.rays_per_step, generator)
         out = render_rays(fields, origins, directions, config.render, 1.0, generator, create_graph=False)
         buffer.record(out.points, out.weights, out.sdf)
     state = buffer.refresh()
@@ -114,7 +114,7 @@ def geo_push(work: Path, train_key: str, batches: int) -> None:
     gradients = {band: [torch.zeros_like(p) for p in params] for band in bands}
     counts = dict.fromkeys(bands, 0)
     for _ in range(batches):
-        origins, directions, _ = bank.sample(config.rays_per_step, generator)
+        origins, directions, _, _ = bank.sample(config.rays_per_step, generator)
         out = render_rays(fields, origins, directions, config.render, 1.0, generator)
         pick = hi_neus.pick_queries(out.weights.detach().reshape(-1), out.sdf.detach().reshape(-1), geo, generator)
         queries, sdf, normals = (out.points.reshape(-1, 3)[pick], out.sdf.reshape(-1)[pick],

@@ -73,7 +73,7 @@ def kernel_backend(device_type: str) -> tuple[str, str | None]:
 
 class TrainStage(Stage):
     name = "train"
-    version = "11"  # 11: the held-out PSNR during the run (psnr_by_step, bought)
+    version = "12"  # 11: the held-out PSNR during the run (psnr_by_step, bought); 12: per-photo exposure
     summary = "Train the SDF and colour fields with Hi-NeuS (no masks)."
     Params = TrainParams
     inputs = ("normalize",)
@@ -135,7 +135,9 @@ class TrainStage(Stage):
         return {"device": device.type, "backend": backend, "color_precision": config.model.color_precision,
                 "steps": result.steps, "seconds": result.seconds,
                 "samples_per_second": result.samples_per_second, "psnr_holdout": result.psnr_holdout,
+                "psnr_holdout_exposure_matched": result.psnr_holdout_exposure_matched,
                 "psnr_by_step": result.psnr_by_step, **({"bought": bought} if bought else {}),
+                **result.exposure,
                 "holdout_views": result.holdout_views, "inv_s": round(result.inv_s, 2),
                 "color_fraction": result.color_fraction,
                 "final_losses": result.losses, "resumed_from_step": result.resumed_from,
@@ -158,7 +160,8 @@ class TrainStage(Stage):
     def report(self, folder: Path, figures: dict[str, Any]) -> list[Section]:
         from capture2mesh.neural.plots import training_curves_png
 
-        rows = [(k, figures[k]) for k in ("steps", "seconds", "samples_per_second", "psnr_holdout", "bought", "inv_s",
+        rows = [(k, figures[k]) for k in ("steps", "seconds", "samples_per_second", "psnr_holdout",
+                                           "psnr_holdout_exposure_matched", "bought", "exposure_gain_range", "inv_s",
                                            "pixels_outside_sphere_percent", "device")
                 if k in figures]
         previews = "".join(image_file(path, "normals", caption=f"step {int(path.stem.split('_')[1])}")

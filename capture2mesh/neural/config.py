@@ -194,6 +194,13 @@ class TrainConfig:
                "step (0: none, NeuS's free variance): no run meshes as fog.", minimum=0, maximum=100_000)
     """A run whose inv_s sinks instead of rising keeps a fog-like density that meshes badly; the
     floor holds it to a sharpening surface."""
+    photo_exposure: bool = setting(
+        True, "Learn a brightness gain per training photo and colour channel (auto-exposure, flash, white "
+              "balance), so that it is not baked into the colours or explained by floaters; held-out views and "
+              "the texture take the photos' mean exposure. false: every photo is taken as exposed alike.")
+    exposure_learning_rate: float = 0.001
+    """Adam rate of the log gains (neural/exposure.py): a photo's gain can move by ±15 % in a few
+    hundred steps, yet does not follow the noise of its few rays per step."""
     warmup_steps: int = 100
     w_eikonal: float = setting(0.1, "Eikonal loss weight (eq. 9).", minimum=0, maximum=100)
     w_curvature: float = 5e-4

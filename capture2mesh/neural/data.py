@@ -64,6 +64,8 @@ class RayBank:
         self.origins = torch.cat([v.origins for v in views])
         self.directions = torch.cat([v.directions for v in views])
         self.rgb = torch.cat([v.rgb.reshape(-1, 3) for v in views])
+        self.photo = torch.cat([torch.full((v.rgb.shape[0] * v.rgb.shape[1],), i, dtype=torch.int32,
+                                           device=v.rgb.device) for i, v in enumerate(views)])
         crossing = sphere_interval(self.origins, self.directions)[2]
         self.crossing, self.missing = crossing.nonzero().squeeze(1), (~crossing).nonzero().squeeze(1)
         if len(self.crossing) == 0:
@@ -72,15 +74,17 @@ class RayBank:
                               "centre.")
         self.misses_per_crossing = len(self.missing) / len(self.crossing)
 
-    def sample(self, count: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """`count` crossing rays, then round(count × misses per crossing ray) missing ones."""
+    def sample(self, count: int, generator: torch.Generator
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """`count` crossing rays, then round(count × misses per crossing ray) missing ones: their
+        origins, directions, colours and the index of the view each comes from."""
         device = self.rgb.device
         index = self.crossing[torch.randint(len(self.crossing), (count,), device=device, generator=generator)]
         misses = round(count * self.misses_per_crossing)
         if misses:
             drawn = torch.randint(len(self.missing), (misses,), device=device, generator=generator)
             index = torch.cat([index, self.missing[drawn]])
-        return self.origins[index], self.directions[index], self.rgb[index]
+        return self.origins[index], self.directions[index], self.rgb[index], self.photo[index]
 
 
 def split_views(views: list[View], holdout_every: int) -> tuple[list[View], list[View]]:

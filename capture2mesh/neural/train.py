@@ -2,6 +2,9 @@
 
     loss = L_rgb + w_eik · L_eik + w_geo · L_geo        (eq. 11; L_geo only with Hi-NeuS)
            + w_curv · mean |Δf|                           (Neuralangelo's curvature term, its backbone only)
+
+L_rgb compares each pixel with its ray's colour at the photo's learned exposure (neural/exposure.py)
+unless photo_exposure is off.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from capture2mesh.neural import hi_neus
 from capture2mesh.neural.budget import Budget, Pace
 from capture2mesh.neural.config import TrainConfig
 from capture2mesh.neural.data import RayBank, View, load_views, split_views
+from capture2mesh.neural.exposure import Exposure, exposure_matched_error
 from capture2mesh.neural.fields import Fields
 from capture2mesh.neural.previews import normal_map, save_normal_map
 from capture2mesh.neural.rendering import eikonal_loss, render_rays
@@ -51,6 +55,10 @@ class TrainResult:
     """With a time budget, the step count the calibration first estimated (the schedules' scale)."""
     psnr_by_step: list[dict] = field(default_factory=list)
     """The held-out PSNR at each of PSNR_CHECKS passed in this run and at the end: step, seconds, dB."""
+    psnr_holdout_exposure_matched: float | None = None
+    """The held-out PSNR with each photo's exposure fitted on its left half, graded on its right half."""
+    exposure: dict = field(default_factory=dict)
+    """The learned per-photo gains (Exposure.figures); empty with photo_exposure off."""
 
 
 def build_fields(config: TrainConfig, device: torch.device) -> Fields:
@@ -70,7 +78,7 @@ def learning_rate_factor(step: int, config: TrainConfig) -> float:
 
 def _save_checkpoint(path: Path, step: int, fields: Fields, optimizer: torch.optim.Optimizer,
                      generator: torch.Generator, refinement: hi_neus.Refinement | None,
-                     pace: Pace | None, steps: int) -> None:
+                     exposure: Exposure | None, pace: Pace | None, steps: int) -> None:
     """Everything the next steps depend on, so that a resumed run takes the very steps the
     uninterrupted one would: the random generator's state and the refinement's buffer as well as
     the model and the optimizer."""
@@ -78,6 +86,8 @@ def _save_checkpoint(path: Path, step: int, fields: Fields, optimizer: torch.opt
              "generator": generator.get_state()}
     if refinement is not None:
         state.update(refinement.state_dict())
+    if exposure is not None:
+        state["exposure"] = exposure.state_dict()
     if pace is not None:  # a budgeted run resumes with its schedule, its end and the time it has spent
         state["pace"] = {**pace.state(), "steps": steps}
     temporary = path.with_suffix(".tmp")
@@ -86,7 +96,8 @@ def _save_checkpoint(path: Path, step: int, fields: Fields, optimizer: torch.opt
 
 
 def _resume(path: Path, device: torch.device, fields: Fields, optimizer: torch.optim.Optimizer,
-            generator: torch.Generator, refinement: hi_neus.Refinement | None) -> tuple[int, dict | None]:
+            generator: torch.Generator, refinement: hi_neus.Refinement | None,
+            exposure: Exposure | None) -> tuple[int, dict | None]:
     """The step the checkpoint at `path` was taken after, everything restored to it (0 without one),
     and the pace of a budgeted run."""
     if not path.exists():
@@ -97,6 +108,8 @@ def _resume(path: Path, device: torch.device, fields: Fields, optimizer: torch.o
     generator.set_state(state["generator"].cpu())
     if refinement is not None:
         refinement.load_state_dict(state)
+    if exposure is not None:
+        exposure.load_state_dict(state["exposure"])
     return int(state["step"]), state.get("pace")
 
 
@@ -108,15 +121,18 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
     fields = build_fields(config, device)
     variance = list(fields.variance.parameters())
     others = [p for name, p in fields.named_parameters() if not name.startswith("variance")]
-    optimizer = torch.optim.Adam([{"params": others, "lr": config.learning_rate},
-                                  {"params": variance, "lr": config.variance_learning_rate}],
-                                 betas=(0.9, 0.99), eps=1e-15, fused=True)  # one kernel per step, CPU and CUDA
+    exposure = Exposure(len(training_views), device) if config.photo_exposure else None
+    groups = [{"params": others, "lr": config.learning_rate},
+              {"params": variance, "lr": config.variance_learning_rate}]
+    if exposure is not None:
+        groups.append({"params": list(exposure.parameters()), "lr": config.exposure_learning_rate})
+    optimizer = torch.optim.Adam(groups, betas=(0.9, 0.99), eps=1e-15, fused=True)  # one kernel per step
     base_rates = [group["lr"] for group in optimizer.param_groups]
     checkpoint = resume_dir / CHECKPOINT
     generator = torch.Generator(device).manual_seed(config.seed)
     # the Hi-NeuS add-on; the plain backbone has no R³ buffer to hold or checkpoint
     refinement = hi_neus.Refinement(config.hi_neus, device) if config.hi_neus.enabled else None
-    start, paced = _resume(checkpoint, device, fields, optimizer, generator, refinement)
+    start, paced = _resume(checkpoint, device, fields, optimizer, generator, refinement, exposure)
     history: list[dict] = []
     log_path = resume_dir / "train_log.jsonl"
     _keep_log_until(log_path, start)  # the steps after the checkpoint log their lines again
@@ -136,14 +152,15 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
     while step < config.steps:
         for group, rate in zip(optimizer.param_groups, base_rates):
             group["lr"] = rate * learning_rate_factor(step, config)
-        origins, directions, target = bank.sample(config.rays_per_step, generator)
+        origins, directions, target, photo = bank.sample(config.rays_per_step, generator)
         anneal = min(1.0, step / max(config.render.anneal_steps, 1))
         if config.model.backbone == "neuralangelo":  # coarse-to-fine: one more grid level every level_every steps
             fields.sdf.encoding.active_levels = min(config.model.grid.levels,
                                                     config.model.initial_levels + step // config.model.level_every)
         out = render_rays(fields, origins, directions, config.render, anneal, generator)
+        color = out.color if exposure is None else exposure.expose(out.color, photo)
 
-        loss_rgb = (out.color - target).abs().mean()  # L1, as NeuS (eq. 2 uses L2; L1 is robuster)
+        loss_rgb = (color - target).abs().mean()  # L1, as NeuS (eq. 2 uses L2; L1 is robuster)
         loss_eik = eikonal_loss(out.gradients, config.render.native)  # eq. 9
         loss = loss_rgb + config.w_eikonal * loss_eik
         terms = {"rgb": loss_rgb.item(), "eikonal": loss_eik.item(), "color_fraction": out.color_fraction}
@@ -174,14 +191,15 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
             with torch.no_grad():
                 fields.variance.v.clamp_(min=math.log(floor) / 10.0)
         terms.update(step=step + 1, steps=config.steps, loss=loss.detach().item(), inv_s=inv_s,
-                     psnr=(-10 * torch.log10(((out.color.detach() - target) ** 2).mean())).item())
+                     psnr=(-10 * torch.log10(((color.detach() - target) ** 2).mean())).item())
         last = terms
         if (step + 1) % config.log_every == 0 or step + 1 == config.steps:
             history.append(terms)
             with open(log_path, "a") as handle:
                 handle.write(json.dumps(terms) + "\n")
         if (step + 1) % config.checkpoint_every == 0:
-            _save_checkpoint(checkpoint, step + 1, fields, optimizer, generator, refinement, pace, config.steps)
+            _save_checkpoint(checkpoint, step + 1, fields, optimizer, generator, refinement, exposure, pace,
+                             config.steps)
         if preview and (step + 1) % config.preview_every == 0:
             save_normal_map(resume_dir / "previews" / f"step_{step + 1:06d}.png",
                             normal_map(fields, preview[0], config.render))
@@ -194,13 +212,14 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
                 refinement.config = config.hi_neus
         if evaluation and checks and step >= checks[0] * config.steps and step < config.steps:
             checks.pop(0)
-            psnr_by_step.append(_psnr_row(step, time.perf_counter() - began, evaluate_psnr(fields, evaluation, config)))
+            psnr_by_step.append(_psnr_row(step, time.perf_counter() - began,
+                                          held_out_psnr(fields, evaluation, config)[0]))
     seconds = time.perf_counter() - began
     steps_run = config.steps - start
     if preview:
         final = load_held_out(capture, held_out[:1], config.final_preview_max_side, device)[0]
         save_normal_map(resume_dir / "previews" / "final.png", normal_map(fields, final, config.render))
-    psnr = evaluate_psnr(fields, evaluation, config) if evaluation else None
+    psnr, matched = held_out_psnr(fields, evaluation, config) if evaluation else (None, None)
     if psnr is not None:
         psnr_by_step.append(_psnr_row(config.steps, seconds, psnr))
     return fields, TrainResult(
@@ -209,7 +228,8 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         {k: round(v, 6) for k, v in last.items() if isinstance(v, float) and k != "color_fraction"},
         fields.variance.inv_s().detach().item(), round(last.get("color_fraction", 1.0), 3), psnr, len(held_out),
         start, history, round(100 * len(bank.missing) / len(bank.rgb), 1), config,
-        pace.first_estimate if pace is not None else 0, psnr_by_step)
+        pace.first_estimate if pace is not None else 0, psnr_by_step, matched,
+        exposure.figures([view.name for view in training_views]) if exposure is not None else {})
 
 
 def _psnr_row(step: int, seconds: float, psnr: float) -> dict:
@@ -246,10 +266,16 @@ def render_view(fields: Fields, view: View, config: TrainConfig, chunk: int = 20
     return torch.cat(colors)
 
 
-def evaluate_psnr(fields: Fields, views: list[View], config: TrainConfig) -> float:
-    """PSNR over every pixel of the held-out views (no masks: the whole mask-free frame)."""
-    errors = [((render_view(fields, view, config) - view.rgb.reshape(-1, 3)) ** 2).mean() for view in views]
-    return float(-10 * torch.log10(torch.stack(errors).mean()))
+def held_out_psnr(fields: Fields, views: list[View], config: TrainConfig) -> tuple[float, float]:
+    """PSNR over every pixel of the held-out views (no masks: the whole mask-free frame), rendered at
+    the photos' mean exposure; and the PSNR of their right halves with each photo's exposure
+    fitted on its left half (exposure_matched_error)."""
+    errors, matched = [], []
+    for view in views:
+        render = render_view(fields, view, config).reshape(view.rgb.shape)
+        errors.append(((render - view.rgb) ** 2).mean())
+        matched.append(exposure_matched_error(render, view.rgb))
+    return tuple(float(-10 * torch.log10(torch.stack(e).mean())) for e in (errors, matched))
 
 
 def config_dict(config: TrainConfig) -> dict:

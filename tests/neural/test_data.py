@@ -18,9 +18,10 @@ def _view(offsets: list[float], first: int = 0) -> View:
 
 def test_a_batch_holds_its_count_of_crossing_rays_and_the_misses_in_their_share():
     bank = RayBank([_view([-0.5, 0.0, 0.5, 0.9]), _view([1.5, 2.0], first=4)])  # 4 pixels cross the sphere, 2 miss
-    origins, directions, rgb = bank.sample(8, torch.Generator().manual_seed(0))
+    origins, directions, rgb, photo = bank.sample(8, torch.Generator().manual_seed(0))
     crossing = sphere_interval(origins, directions)[2]
     assert len(origins) == 12 and crossing[:8].all() and not crossing[8:].any()
+    assert torch.equal(photo, (rgb[:, 0] >= 4).to(photo.dtype))  # pixels 4 and 5 are the second view's
     seen = set()
     for seed in range(20):
         seen |= {int(v) for v in bank.sample(8, torch.Generator().manual_seed(seed))[2][:, 0]}

@@ -1,16 +1,14 @@
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
 from capture2mesh.neural.config import FieldConfig, GridConfig, HiNeusConfig, RenderConfig, TrainConfig
-from capture2mesh.neural.train import CHECKPOINT, evaluate_psnr, load_held_out, train
+from capture2mesh.neural.train import CHECKPOINT, held_out_psnr, load_held_out, train
 
 TINY = TrainConfig(
     steps=6, rays_per_step=64, warmup_steps=2, image_max_side=40, holdout_every=4, psnr_max_side=16,
@@ -19,24 +17,6 @@ TINY = TrainConfig(
     render=RenderConfig(coarse_samples=8, fine_samples=4, background_samples=4, anneal_steps=4),
     hi_neus=HiNeusConfig(buffer_resolution=16, refresh_every=2, geo_start=2, geo_points=64),
 )
-
-
-@pytest.fixture(scope="module")
-def unit_capture(tiny_example, tmp_path_factory) -> Path:
-    """The tiny example in the normalize stage's layout: cameras moved into a unit-sphere frame."""
-    folder = tmp_path_factory.mktemp("unit")
-    truth = json.loads((tiny_example / "transforms.json").read_text())
-    frames = []
-    for frame in truth["frames"]:
-        matrix = np.asarray(frame["transform_matrix"])
-        matrix[:3, 3] = (matrix[:3, 3] - [0, 0, 0.55]) / 1.4  # object centre at the origin, radius ~1
-        frames.append({"file_path": frame["file_path"], "transform_matrix": matrix.tolist()})
-    (folder / "images").mkdir()
-    for name in os.listdir(tiny_example / "images"):
-        (folder / "images" / name).symlink_to(tiny_example / "images" / name)
-    keys = ("w", "h", "fl_x", "fl_y", "cx", "cy")
-    (folder / "transforms.json").write_text(json.dumps({**{k: truth[k] for k in keys}, "frames": frames}))
-    return folder
 
 
 def test_training_is_reproducible_and_learns(unit_capture, tmp_path):
@@ -103,7 +83,7 @@ def test_the_held_out_psnr_of_a_model_is_the_same_at_every_evaluation(unit_captu
     figures = []
     for global_seed in (1, 2):  # whatever else drew from torch's global generator before
         torch.manual_seed(global_seed)
-        figures.append(evaluate_psnr(fields, views, TINY))
+        figures.append(held_out_psnr(fields, views, TINY)[0])
     assert figures[0] == figures[1]
 
 

@@ -1,0 +1,49 @@
+"""Per-photo exposure, an add-on of the colour loss: a learned gain per training photo and colour
+channel, so that the brightness a photo's auto-exposure, flash or white balance gave it is neither
+baked into the surface's colour nor explained by floaters in front of that camera.
+
+    colour of a ray of training photo i = g_i ⊙ C(r),   log g_i centred on its mean over the photos
+
+The centring makes the photos' mean exposure the neutral one: held-out views, the mesh's colours
+and its texture are C(r) alone. A held-out photo's own exposure is unknown to the model; the
+exposure-matched PSNR below fits it on one half of the photo and grades the other half.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+class Exposure(torch.nn.Module):
+    """log g: training photos × 3 (RGB), zero at the start (every photo as exposed as the mean)."""
+
+    def __init__(self, photos: int, device: torch.device):
+        super().__init__()
+        self.log_gain = torch.nn.Parameter(torch.zeros(photos, 3, device=device))
+
+    def gains(self) -> torch.Tensor:
+        """g: photos × 3, their log centred on the mean photo."""
+        return torch.exp(self.log_gain - self.log_gain.mean(0))
+
+    def expose(self, colour: torch.Tensor, photo: torch.Tensor) -> torch.Tensor:
+        """Each ray's rendered colour (rays × 3) as its photo `photo` (rays, indices) recorded it."""
+        return colour * self.gains()[photo]
+
+    @torch.no_grad()
+    def figures(self, names: list[str]) -> dict:
+        """The gains learned: the darkest and brightest photo (mean of the channels) and every photo's RGB."""
+        gains = self.gains().cpu()
+        brightness = gains.mean(1)
+        return {"exposure_gain_range": [round(float(brightness.min()), 3), round(float(brightness.max()), 3)],
+                "exposure_gains": {name: [round(float(v), 3) for v in gain] for name, gain in zip(names, gains)}}
+
+
+def exposure_matched_error(render: torch.Tensor, photo: torch.Tensor) -> torch.Tensor:
+    """Squared error over the right half of a held-out photo (H × W × 3) after the per-channel gain that
+    best fits its left half (least squares) is applied to the render: how well the model predicts
+    the photo once the photo's exposure, which no other photo tells, is known (NeRF-W's test protocol)."""
+    width = photo.shape[1]
+    left, right = slice(0, width // 2), slice(width // 2, width)
+    fit_render, fit_photo = render[:, left].reshape(-1, 3), photo[:, left].reshape(-1, 3)
+    gain = (fit_render * fit_photo).sum(0) / (fit_render * fit_render).sum(0).clamp_min(1e-12)
+    return ((render[:, right] * gain - photo[:, right]) ** 2).mean()
