@@ -6,7 +6,7 @@ baked into the surface's colour nor explained by floaters in front of that camer
 
 The centring makes the photos' mean exposure the neutral one: held-out views, the mesh's colours
 and its texture are C(r) alone. A held-out photo's own exposure is unknown to the model; the
-exposure-matched PSNR below fits it on one half of the photo and grades the other half.
+exposure-matched PSNR below fits it on each half of the photo and grades the other half.
 """
 
 from __future__ import annotations
@@ -39,11 +39,15 @@ class Exposure(torch.nn.Module):
 
 
 def exposure_matched_error(render: torch.Tensor, photo: torch.Tensor) -> torch.Tensor:
-    """Squared error over the right half of a held-out photo (H × W × 3) after the per-channel gain that
-    best fits its left half (least squares) is applied to the render: how well the model predicts
-    the photo once the photo's exposure, which no other photo tells, is known (NeRF-W's test protocol)."""
-    width = photo.shape[1]
-    left, right = slice(0, width // 2), slice(width // 2, width)
-    fit_render, fit_photo = render[:, left].reshape(-1, 3), photo[:, left].reshape(-1, 3)
-    gain = (fit_render * fit_photo).sum(0) / (fit_render * fit_render).sum(0).clamp_min(1e-12)
-    return ((render[:, right] * gain - photo[:, right]) ** 2).mean()
+    """Mean squared error over a held-out photo (H × W × 3) once the render's brightness is matched
+    to it: each half of the frame (left, right) is graded with the per-channel gain that best fits
+    the render to the other half (least squares). How well the model predicts the photo once the
+    photo's exposure, which no other photo tells, is known (NeRF-W's test protocol, both ways)."""
+    middle = photo.shape[1] // 2
+    halves = (slice(0, middle), slice(middle, photo.shape[1]))
+    errors = []
+    for graded, fitted in (halves, halves[::-1]):
+        fit_render, fit_photo = render[:, fitted].reshape(-1, 3), photo[:, fitted].reshape(-1, 3)
+        gain = (fit_render * fit_photo).sum(0) / (fit_render * fit_render).sum(0).clamp_min(1e-12)
+        errors.append(((render[:, graded] * gain - photo[:, graded]) ** 2).sum())
+    return sum(errors) / photo.numel()

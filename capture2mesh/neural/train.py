@@ -56,7 +56,7 @@ class TrainResult:
     psnr_by_step: list[dict] = field(default_factory=list)
     """The held-out PSNR at each of PSNR_CHECKS passed in this run and at the end: step, seconds, dB."""
     psnr_holdout_exposure_matched: float | None = None
-    """The held-out PSNR with each photo's exposure fitted on its left half, graded on its right half."""
+    """The held-out PSNR with each half of a photo graded at the exposure fitted on its other half."""
     exposure: dict = field(default_factory=dict)
     """The learned per-photo gains (Exposure.figures); empty with photo_exposure off."""
 
@@ -268,8 +268,8 @@ def render_view(fields: Fields, view: View, config: TrainConfig, chunk: int = 20
 
 def held_out_psnr(fields: Fields, views: list[View], config: TrainConfig) -> tuple[float, float]:
     """PSNR over every pixel of the held-out views (no masks: the whole mask-free frame), rendered at
-    the photos' mean exposure; and the PSNR of their right halves with each photo's exposure
-    fitted on its left half (exposure_matched_error)."""
+    the photos' mean exposure; and the same PSNR with each half of a photo graded at the exposure
+    fitted on its other half (exposure_matched_error)."""
     errors, matched = [], []
     for view in views:
         render = render_view(fields, view, config).reshape(view.rgb.shape)
