@@ -73,7 +73,7 @@ def kernel_backend(device_type: str) -> tuple[str, str | None]:
 
 class TrainStage(Stage):
     name = "train"
-    version = "13"  # 11: the held-out PSNR during the run (psnr_by_step, bought); 12, 13: per-photo exposure
+    version = "14"  # 11: the held-out PSNR during the run (psnr_by_step, bought); 12–14: per-photo exposure
     summary = "Train the SDF and colour fields with Hi-NeuS (no masks)."
     Params = TrainParams
     inputs = ("normalize",)

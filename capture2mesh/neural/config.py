@@ -196,8 +196,9 @@ class TrainConfig:
     floor holds it to a sharpening surface."""
     photo_exposure: bool = setting(
         True, "Learn a brightness gain per training photo and colour channel (auto-exposure, flash, white "
-              "balance), so that it is not baked into the colours or explained by floaters; held-out views and "
-              "the texture take the photos' mean exposure. false: every photo is taken as exposed alike.")
+              "balance), so that it is not baked into the colours or explained by floaters; the texture takes the "
+              "photos' mean exposure, a held-out view its neighbours'. false: every photo is taken as exposed "
+              "alike.")
     exposure_learning_rate: float = 0.001
     """Adam rate of the log gains (neural/exposure.py): a photo's gain can move by ±15 % in a few
     hundred steps, yet does not follow the noise of its few rays per step."""

@@ -4,9 +4,10 @@ baked into the surface's colour nor explained by floaters in front of that camer
 
     colour of a ray of training photo i = g_i ⊙ C(r),   log g_i centred on its mean over the photos
 
-The centring makes the photos' mean exposure the neutral one: held-out views, the mesh's colours
-and its texture are C(r) alone. A held-out photo's own exposure is unknown to the model; the
-exposure-matched PSNR below fits it on each half of the photo and grades the other half.
+The centring makes the photos' mean exposure the neutral one: the mesh's colours and its texture
+are C(r) alone. A held-out photo is rendered at the gain of its neighbours in capture order
+(`for_unseen`); the exposure-matched PSNR below fits its gain on each half of the photo instead and
+grades the other half.
 """
 
 from __future__ import annotations
@@ -28,6 +29,20 @@ class Exposure(torch.nn.Module):
     def expose(self, colour: torch.Tensor, photo: torch.Tensor) -> torch.Tensor:
         """Each ray's rendered colour (rays × 3) as its photo `photo` (rays, indices) recorded it."""
         return colour * self.gains()[photo]
+
+    def for_unseen(self, order: list[str], trained: list[str], unseen: list[str]) -> torch.Tensor:
+        """Gains (len(unseen) × 3) to render photos the model was not trained on: the mean gain of
+        the training photos just before and after each in capture order (`order`, every photo's
+        name; `trained`, the training photos' in the order of the gains), as a camera's exposure
+        drifts over a capture; 1 (the mean photo) where neither neighbour is a training photo."""
+        gains, index = self.gains(), {name: i for i, name in enumerate(trained)}
+        rows = []
+        for name in unseen:
+            at = order.index(name)
+            near = [index[n] for n in (order[at - 1] if at else None, order[at + 1] if at + 1 < len(order) else None)
+                    if n in index]
+            rows.append(gains[near].mean(0) if near else torch.ones(3, device=gains.device))
+        return torch.stack(rows)
 
     @torch.no_grad()
     def figures(self, names: list[str]) -> dict:

@@ -145,6 +145,13 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         if refinement is not None:
             refinement.config = config.hi_neus
     evaluation = load_held_out(capture, held_out, config.psnr_max_side, device) if held_out else []
+
+    def held_out_gains() -> torch.Tensor | None:  # each held-out photo at its neighbours' exposure
+        if exposure is None:
+            return None
+        return exposure.for_unseen([v.name for v in views], [v.name for v in training_views],
+                                   [v.name for v in evaluation]).detach()
+
     checks = [fraction for fraction in PSNR_CHECKS if fraction * config.steps > start]
     psnr_by_step: list[dict] = []
     began, last = time.perf_counter(), {}
@@ -213,13 +220,13 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         if evaluation and checks and step >= checks[0] * config.steps and step < config.steps:
             checks.pop(0)
             psnr_by_step.append(_psnr_row(step, time.perf_counter() - began,
-                                          held_out_psnr(fields, evaluation, config)[0]))
+                                          held_out_psnr(fields, evaluation, config, held_out_gains())[0]))
     seconds = time.perf_counter() - began
     steps_run = config.steps - start
     if preview:
         final = load_held_out(capture, held_out[:1], config.final_preview_max_side, device)[0]
         save_normal_map(resume_dir / "previews" / "final.png", normal_map(fields, final, config.render))
-    psnr, matched = held_out_psnr(fields, evaluation, config) if evaluation else (None, None)
+    psnr, matched = held_out_psnr(fields, evaluation, config, held_out_gains()) if evaluation else (None, None)
     if psnr is not None:
         psnr_by_step.append(_psnr_row(config.steps, seconds, psnr))
     return fields, TrainResult(
@@ -266,13 +273,16 @@ def render_view(fields: Fields, view: View, config: TrainConfig, chunk: int = 20
     return torch.cat(colors)
 
 
-def held_out_psnr(fields: Fields, views: list[View], config: TrainConfig) -> tuple[float, float]:
+def held_out_psnr(fields: Fields, views: list[View], config: TrainConfig,
+                  gains: torch.Tensor | None = None) -> tuple[float, float]:
     """PSNR over every pixel of the held-out views (no masks: the whole mask-free frame), rendered at
-    the photos' mean exposure; and the same PSNR with each half of a photo graded at the exposure
-    fitted on its other half (exposure_matched_error)."""
+    `gains` (views × 3; None: the photos' mean exposure); and the same PSNR with each half of a
+    photo graded at the exposure fitted on its other half (exposure_matched_error)."""
     errors, matched = [], []
-    for view in views:
+    for i, view in enumerate(views):
         render = render_view(fields, view, config).reshape(view.rgb.shape)
+        if gains is not None:
+            render = render * gains[i]
         errors.append(((render - view.rgb) ** 2).mean())
         matched.append(exposure_matched_error(render, view.rgb))
     return tuple(float(-10 * torch.log10(torch.stack(e).mean())) for e in (errors, matched))

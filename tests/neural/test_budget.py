@@ -9,7 +9,6 @@ from capture2mesh.neural import budget
 from capture2mesh.neural.budget import CALIBRATION_STEPS, MIN_STEPS, WARM_STEPS, Budget, Pace, scaled
 from capture2mesh.neural.config import TrainConfig
 from tests.neural.test_train import TINY
-from tests.neural.test_train import unit_capture as unit_capture  # the fixture
 
 
 def test_scaling_a_run_keeps_each_schedule_at_its_fraction_of_the_run():

@@ -23,6 +23,17 @@ def test_the_gains_are_centred_on_the_mean_photo():
     assert torch.allclose(exposure.expose(colour, torch.tensor([4, 1], dtype=torch.int32)), 0.5 * gains[[4, 1]])
 
 
+def test_an_unseen_photo_takes_the_mean_gain_of_its_neighbours_in_capture_order():
+    exposure = Exposure(3, torch.device("cpu"))
+    with torch.no_grad():
+        exposure.log_gain.copy_(torch.log(torch.tensor([[0.8] * 3, [1.0] * 3, [1.25] * 3])))
+    order, trained = ["a", "b", "c", "d", "e", "f"], ["a", "c", "f"]
+    gains = exposure.for_unseen(order, trained, ["b", "d", "e"])
+    assert torch.allclose(gains[0], torch.tensor([0.9] * 3))  # between a and c
+    assert torch.allclose(gains[1], torch.tensor([1.0] * 3))  # after c; e is unseen too
+    assert torch.allclose(gains[2], torch.tensor([1.25] * 3))  # before f
+
+
 def test_the_exposure_matched_error_forgives_a_photos_exposure_not_its_content():
     photo = torch.rand(8, 10, 3, generator=torch.Generator().manual_seed(1))
     darker = photo * torch.tensor([0.7, 0.8, 0.9])
