@@ -34,7 +34,7 @@ FORCED = {"points": "sparse points", "mesh": "mesh plane"}
 """`cleanup.ground` values that force one support candidate."""
 LOW_SUPPORT_PERCENT, MIN_SUPPORT_POINTS = 95.0, 50
 """Below this share of the raw mesh's sparse points kept (of at least this many), the stage warns:
-the bench's exports keep 96.9–100 %; the watch photos' clock, cut at a false ground, kept 92.9 %."""
+a cut that keeps less has taken part of the object with its support (docs/decisions.md)."""
 
 
 class CleanupStage(Stage):

@@ -195,10 +195,10 @@ class TrainConfig:
     """A run whose inv_s sinks instead of rising keeps a fog-like density that meshes badly; the
     floor holds it to a sharpening surface."""
     photo_exposure: bool = setting(
-        True, "Learn a brightness gain per training photo and colour channel (auto-exposure, flash, white "
-              "balance), so that it is not baked into the colours or explained by floaters; the texture takes the "
-              "photos' mean exposure, a held-out view its neighbours'. false: every photo is taken as exposed "
-              "alike.")
+        True, "Learn a brightness gain per photo and colour channel (auto-exposure, flash, white balance), so that "
+              "it is not learnt as colour or floaters. false: all photos exposed alike.")
+    """The texture takes the photos' mean exposure, a held-out view the gain of its neighbours in
+    capture order (neural/exposure.py)."""
     exposure_learning_rate: float = 0.001
     """Adam rate of the log gains (neural/exposure.py): a photo's gain can move by ±15 % in a few
     hundred steps, yet does not follow the noise of its few rays per step."""
