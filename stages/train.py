@@ -129,6 +129,10 @@ class TrainStage(Stage):
             shutil.copytree(previews, ctx.output("previews"))
         else:
             ctx.output_dir("previews")
+        if result.exposure:
+            darkest, brightest = result.exposure["exposure_gain_range"]
+            ctx.log.info("the photos' exposure, evened out in the colours: the darkest %.3f×, the brightest %.3f× "
+                         "the mean photo's", darkest, brightest)
         bought = what_it_bought(result.psnr_by_step)
         if bought:
             ctx.log.info("training bought %s; held-out PSNR by step: %s", bought, result.psnr_by_step)

@@ -104,6 +104,10 @@ def test_example_capture_becomes_a_glb(default_example, tmp_path):
     assert "as exported, 30°" in page and "normals, 300°" in page and "/model.glb</td>" in page
     assert "psnr_holdout=" in page and not re.search(r"=\d+\.\d{4,}", page)  # figures rounded for reading
     assert "bought=+" in page or "bought=-" in page  # what the last quarter of training added
+    train = json.loads(next((tmp_path / "work" / "train").glob("*/manifest.json")).read_text())["figures"]
+    darkest, brightest = train["exposure_gain_range"]  # the example's frames share one exposure
+    assert 0.9 < darkest <= 1.0 <= brightest < 1.1 and len(train["exposure_gains"]) > 40
+    assert train["psnr_holdout_exposure_matched"] > 15
     if CHROMIUM is None:
         pytest.skip("Debian's chromium is not installed (`make system-deps`)")
     loaded, total = images_loaded(report, "example-report.png")
