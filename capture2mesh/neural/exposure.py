@@ -22,6 +22,14 @@ class Exposure(torch.nn.Module):
         super().__init__()
         self.log_gain = torch.nn.Parameter(torch.zeros(photos, 3, device=device))
 
+    @classmethod
+    def learned(cls, gains: dict[str, list[float]], device: torch.device) -> tuple[Exposure, list[str]]:
+        """The exposure a train stage recorded (its manifest's `exposure_gains`), and its photos' names."""
+        exposure = cls(len(gains), device)
+        with torch.no_grad():
+            exposure.log_gain.copy_(torch.tensor(list(gains.values()), device=device).log())
+        return exposure, list(gains)
+
     def gains(self) -> torch.Tensor:
         """g: photos × 3, their log centred on the mean photo."""
         return torch.exp(self.log_gain - self.log_gain.mean(0))
