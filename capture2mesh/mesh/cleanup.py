@@ -51,9 +51,12 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, *, centre
     - of the rest, a component is kept when it comes within `centre_radius` of the centre and has at
       least `min_fraction` of the largest such component's faces (floaters are small or far);
     - with `close_bottom`, the loops the ground cut leaves at the object's foot are lowered onto the
-      floor (`foot_loops`); `repair_and_decimate(fill_vertices=...)` then caps them;
+      ground (`foot_loops`); `repair_and_decimate(fill_vertices=...)` then caps them;
     - with `camera_centres` (same coordinates as the mesh), the bottom that neither the cameras
-      nor the floor under it are seen by is set onto the floor (`hidden_underside`).
+      nor the floor under it are seen by is set onto the ground (`hidden_underside`).
+    The foot goes to `ground_height`, the plane the ground's sparse points (or the mesh plane) give:
+    the learned floor the mesh is cut at can lie below it (by 0.018 unit radii on the marker
+    example), which would add to the object's height.
     """
     faces_before = len(mesh.faces)
     ground_removed = 0
@@ -100,10 +103,10 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, *, centre
         loops = foot_loops(result, floor.top + 2 * ground_band, open_floor)
         if loops:
             stats.contact_loops, stats.contact_vertices = len(loops), np.concatenate(loops)
-            _set_on_floor(result, stats.contact_vertices, floor.height)  # the cut band's height, given back
+            _set_on_floor(result, stats.contact_vertices, ground_height)  # the cut band's height, given back
     if camera_centres is not None and floor is not None:
         hidden = hidden_underside(result, floor.height, camera_centres)
-        _set_on_floor(result, hidden, floor.height)
+        _set_on_floor(result, hidden, ground_height)
         stats.hidden_vertices_lowered = len(hidden)
     return result, stats
 

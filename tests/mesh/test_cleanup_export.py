@@ -138,7 +138,7 @@ def test_a_mesh_with_small_holes_is_still_decimated_to_the_budget():
     assert open_edges(result) == 0 and result.is_watertight
 
 
-def test_the_foot_left_open_by_the_ground_cut_is_capped_on_theone_sided_floor():
+def test_the_foot_left_open_by_the_ground_cut_is_capped_on_the_ground():
     body = trimesh.creation.icosphere(subdivisions=5, radius=0.4)  # sunk 0.1 into the ground
     ground = one_sided_floor(-0.3, 1.6).subdivide().subdivide().subdivide()
     outside = np.linalg.norm(ground.triangles_center[:, :2], axis=1) > 0.4  # inside the body is solid
@@ -146,7 +146,7 @@ def test_the_foot_left_open_by_the_ground_cut_is_capped_on_theone_sided_floor():
     kept, stats = isolate_object(trimesh.util.concatenate([ground, body]), ground_height=-0.31)
     assert stats.contact_loops == 1 and open_edges(kept) > 0
     assert np.allclose(kept.vertices[stats.contact_vertices, 2], kept.vertices[:, 2].min())  # lowered onto the floor
-    assert abs(kept.vertices[:, 2].min() - (-0.3)) < 0.01
+    assert kept.vertices[:, 2].min() == pytest.approx(-0.31)  # the sparse points' ground, under the learned floor
     closed = repair_and_decimate(kept, 10_000, fill_vertices=stats.contact_vertices)
     assert closed.is_watertight
     cap = (closed.face_normals[:, 2] < -0.99) & (closed.triangles_center[:, 2] < -0.29)
