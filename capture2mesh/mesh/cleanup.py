@@ -103,7 +103,7 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, *, centre
         loops = foot_loops(result, floor.top + 2 * ground_band, open_floor)
         if loops:
             stats.contact_loops, stats.contact_vertices = len(loops), np.concatenate(loops)
-            _set_on_floor(result, stats.contact_vertices, ground_height)  # the cut band's height, given back
+            _set_on_floor(result, stats.contact_vertices, ground_height)  # where the cut ground stood
     if camera_centres is not None and floor is not None:
         hidden = hidden_underside(result, floor.height, camera_centres)
         _set_on_floor(result, hidden, ground_height)

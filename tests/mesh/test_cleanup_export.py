@@ -145,7 +145,7 @@ def test_the_foot_left_open_by_the_ground_cut_is_capped_on_the_ground():
     ground.update_faces(outside)
     kept, stats = isolate_object(trimesh.util.concatenate([ground, body]), ground_height=-0.31)
     assert stats.contact_loops == 1 and open_edges(kept) > 0
-    assert np.allclose(kept.vertices[stats.contact_vertices, 2], kept.vertices[:, 2].min())  # lowered onto the floor
+    assert np.allclose(kept.vertices[stats.contact_vertices, 2], kept.vertices[:, 2].min())  # lowered onto the ground
     assert kept.vertices[:, 2].min() == pytest.approx(-0.31)  # the sparse points' ground, under the learned floor
     closed = repair_and_decimate(kept, 10_000, fill_vertices=stats.contact_vertices)
     assert closed.is_watertight
