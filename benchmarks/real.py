@@ -70,7 +70,7 @@ def capture_row(name: str, method: str, seconds: float, stages: dict, refused: s
            "coverage": normalize.get("coverage"), "up_from": normalize.get("up_from"),
            "ground_found": normalize.get("ground_found"), "cleanup_ground": cleanup.get("ground"),
            "sparse_support_kept_percent": cleanup.get("sparse_support_kept_percent"),
-           "psnr_holdout_db": round(train["psnr_holdout"], 2) if train.get("psnr_holdout") else None,
+           "psnr_holdout_db": _rounded(train.get("psnr_holdout")),
            "psnr_holdout_exposure_matched_db": _rounded(train.get("psnr_holdout_exposure_matched")),
            "exposure_gain_range": train.get("exposure_gain_range"),
            "raw_faces": cleanup.get("raw_faces"), "raw_cut_percent": _cut_percent(cleanup),

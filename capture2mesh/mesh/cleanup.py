@@ -54,9 +54,9 @@ def isolate_object(mesh: trimesh.Trimesh, ground_height: float | None, *, centre
       ground (`foot_loops`); `repair_and_decimate(fill_vertices=...)` then caps them;
     - with `camera_centres` (same coordinates as the mesh), the bottom that neither the cameras
       nor the floor under it are seen by is set onto the ground (`hidden_underside`).
-    The foot goes to `ground_height`, the plane the ground's sparse points (or the mesh plane) give:
-    the learned floor the mesh is cut at can lie below it (by 0.018 unit radii on the marker
-    example), which would add to the object's height.
+    The foot goes to `ground_height`, the plane the ground's sparse points (or the mesh plane) give,
+    not to the learned floor the mesh is cut at, which can lie below the true ground and would add
+    the gap to the object's height (docs/decisions.md).
     """
     faces_before = len(mesh.faces)
     ground_removed = 0

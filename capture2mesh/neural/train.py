@@ -146,11 +146,10 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
             refinement.config = config.hi_neus
     evaluation = load_held_out(capture, held_out, config.psnr_max_side, device) if held_out else []
 
+    names = ([v.name for v in views], [v.name for v in training_views], [v.name for v in evaluation])
+
     def held_out_gains() -> torch.Tensor | None:  # each held-out photo at its neighbours' exposure
-        if exposure is None:
-            return None
-        return exposure.for_unseen([v.name for v in views], [v.name for v in training_views],
-                                   [v.name for v in evaluation]).detach()
+        return None if exposure is None else exposure.for_unseen(*names).detach()
 
     checks = [fraction for fraction in PSNR_CHECKS if fraction * config.steps > start]
     psnr_by_step: list[dict] = []
