@@ -1,8 +1,9 @@
-"""How the colour of unseen surface compares with the seen surface's, per facing threshold of the
-visibility test, on a finished run (its cleanup mesh with the colour network's vertex colours and
-its normalize cameras).
+"""How the colour given to surface no camera saw compares with the seen surface's, and, on a
+rendered example, with the colour it was rendered with, per fill: the 16 nearest seen vertices'
+mean, and the harmonic fill from the seen vertices within each trusted facing. Runs on finished
+runs (their cleanup mesh with the colour network's vertex colours and their normalize cameras).
 
-    python benchmarks/unseen.py WORK_DIR
+    python benchmarks/unseen.py WORK_DIR [WORK_DIR ...]
 
 Writes benchmarks/results/<date>-<host>-unseen-<commit>.md.
 """
@@ -10,6 +11,7 @@ Writes benchmarks/results/<date>-<host>-unseen-<commit>.md.
 from __future__ import annotations
 
 import json
+import re
 import socket
 import sys
 import time
@@ -17,35 +19,96 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from run import RESULTS, _commit, machine
 
 from capture2mesh.engine.runner import RunRecord, stage_folder
-from capture2mesh.mesh.visibility import fill_from_nearest_seen, seen_vertices
+from capture2mesh.mesh.visibility import FACING, NEIGHBOURS, fill_unseen, view_cosines
+from capture2mesh.synthetic.render import to_srgb8
+from capture2mesh.synthetic.scene import NoiseTexture, build_scene
 
-THRESHOLDS = (0.0, 0.2, 0.3, 0.4, 0.6)
+TRUSTED = (None, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+LIGHT = np.array([0.4, -0.3, 0.87]) / np.linalg.norm([0.4, -0.3, 0.87])  # synthetic/render.py's light
+
+
+def rendered_truth(example: Path, transforms: dict, points: np.ndarray) -> np.ndarray | None:
+    """The sRGB colour the example was rendered with at `points` (normalized coordinates), shaded as
+    the renderer shades it; None where the example is not the procedural object or its cameras do not
+    match ours within 1 % of the orbit."""
+    scene = json.loads((example / "scene.json").read_text())
+    if scene["spec"].get("mesh"):
+        return None
+    truth_frames = json.loads((example / "transforms.json").read_text())["frames"]
+    ours, theirs = [], []
+    for frame in transforms["frames"]:
+        index = int(re.findall(r"\d+", Path(frame["file_path"]).name)[-1])
+        if index < len(truth_frames):
+            ours.append(np.asarray(frame["transform_matrix"])[:3, 3])
+            theirs.append(np.asarray(truth_frames[index]["transform_matrix"])[:3, 3])
+    ours, theirs = np.asarray(ours), np.asarray(theirs)
+    a, b = ours - ours.mean(0), theirs - theirs.mean(0)  # similarity ours → scene (Umeyama)
+    u, s, vt = np.linalg.svd(b.T @ a)
+    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    rotation, scale = u @ d @ vt, float((s * np.diag(d)).sum() / (a ** 2).sum())
+    residual = np.linalg.norm(scale * a @ rotation.T - b, axis=1).max()
+    if residual > 0.01 * np.linalg.norm(b, axis=1).mean():
+        return None
+    scene_points = scale * (points - ours.mean(0)) @ rotation.T + theirs.mean(0)
+    truth = trimesh.load(example / "object.ply", process=False)
+    _, nearest = cKDTree(truth.vertices).query(scene_points)
+    parts = build_scene(np.random.default_rng(scene["spec"]["seed"]), truth, None)
+    texture = parts[0].colour
+    assert isinstance(texture, NoiseTexture)
+    albedo = texture(truth.vertices[nearest])
+    lambert = np.clip(truth.vertex_normals[nearest] @ LIGHT, 0.0, 1.0)[:, None]
+    return to_srgb8(albedo * (0.35 + 0.75 * lambert)).astype(np.float64)
+
+
+def nearest_seen_mean(points: np.ndarray, colours: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """The fill this bench compares against: each unseen point the mean of its 16 nearest seen ones."""
+    filled = colours.copy()
+    _, nearest = cKDTree(points[seen]).query(points[~seen], k=NEIGHBOURS)
+    filled[~seen] = colours[seen][nearest].mean(axis=1)
+    return filled
+
+
+def rows_for(work: Path) -> list[str]:
+    record = RunRecord.load(work)
+    mesh = trimesh.load(stage_folder(work, "cleanup", record.keys["cleanup"]) / "mesh.ply", process=False)
+    transforms = json.loads((stage_folder(work, "normalize", record.keys["normalize"]) / "transforms.json")
+                            .read_text())
+    colours = np.asarray(mesh.visual.vertex_colors)[:, :3].astype(np.float64)
+    cosines = view_cosines(mesh, transforms)
+    seen = cosines > FACING
+    example = Path(record.source).parent if record.source else None
+    truth = (rendered_truth(example, transforms, np.asarray(mesh.vertices))
+             if example and (example / "scene.json").exists() else None)
+    reference = colours[seen].mean(axis=0)
+    fills = {"as trained": colours, "16 nearest seen": nearest_seen_mean(mesh.vertices, colours, seen)}
+    for trusted in TRUSTED:
+        name = f"harmonic, from seen above {trusted}" if trusted else "harmonic, from all seen"
+        fills[name] = fill_unseen(mesh.vertices, mesh.faces, colours, seen,
+                                  None if trusted is None else cosines > trusted)
+    rows = []
+    for name, filled in fills.items():
+        off = float(np.abs(filled[~seen].mean(axis=0) - reference).max() / reference.mean())
+        error = "–" if truth is None else f"{np.abs(filled[~seen] - truth[~seen]).mean():.1f}"
+        rows.append(f"| {work} | {100 * (1 - seen.mean()):.1f} % | {name} | {100 * off:.1f} % | {error} |")
+    return rows
 
 
 def main() -> None:
-    work = Path(sys.argv[1])
-    record = RunRecord.load(work)
-    mesh = trimesh.load(stage_folder(work, "cleanup", record.keys["cleanup"]) / "mesh.ply", process=False)
-    transforms = json.loads((stage_folder(work, "normalize", record.keys["normalize"]) / "transforms.json").read_text())
-    colours = np.asarray(mesh.visual.vertex_colors)[:, :3].astype(np.float64)
-    rows = []
-    for facing in THRESHOLDS:
-        seen = seen_vertices(mesh, transforms, facing)
-        filled = fill_from_nearest_seen(mesh.vertices, colours, seen)
-        reference = colours[seen].mean(axis=0)
-        before, after = (float(np.abs(c[~seen].mean(axis=0) - reference).max() / reference.mean())
-                         for c in (colours, filled))
-        rows.append(f"| {facing} | {100 * (1 - seen.mean()):.1f} % | {100 * before:.1f} % | {100 * after:.1f} % |")
+    rows = [row for work in sys.argv[1:] for row in rows_for(Path(work))]
     commit, date = _commit(), time.strftime("%Y-%m-%dT%H:%M:%S%z")
-    lines = [f"# Unseen surface colour against the seen surface's, per facing threshold, {date}", "",
+    lines = [f"# Colour of unseen surface, per fill, {date}", "",
              f"- machine: {machine()}", f"- commit: {commit}", f"- command: `python {' '.join(sys.argv)}`",
-             "- per vertex of the cleanup mesh; the difference is the largest channel's, over the seen mean", "",
-             "| facing (cos) | unseen vertices | unseen colour off, as trained | off, filled |", "|---|---|---|---|",
+             f"- per vertex of the cleanup mesh; unseen: no camera within acos({FACING}) of its normal",
+             "- off: the unseen vertices' mean colour against the seen ones', largest channel, over the seen mean",
+             "- error: mean |sRGB difference| of the unseen vertices from the colour the example was rendered "
+             "with, shaded (rendered examples of the procedural object only)", "",
+             "| run | unseen vertices | fill | off | error against the rendering |", "|---|---|---|---|---|",
              *rows]
     path = RESULTS / f"{time.strftime('%Y-%m-%d')}-{socket.gethostname()}-unseen-{commit}.md"
     path.write_text("\n".join(lines) + "\n")

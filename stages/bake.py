@@ -25,14 +25,14 @@ class BakeParams:
     atlas_timeout_s: float = runtime(300.0,
                                      "The atlas process is stopped after this long, and vertex colours are used.",
                                      minimum=1, maximum=86400)
-    fill_unseen: bool = setting(True, "Colour surface no camera saw (an underside, inside a handle) from the nearest "
-                                      "seen surface instead of the colour network's guess.")
+    fill_unseen: bool = setting(True, "Colour surface no camera saw (an underside, inside a handle) as a smooth blend "
+                                      "of the seen surface round it instead of the colour network's guess.")
     device: Literal["auto", "cpu", "cuda"] = runtime("auto", "auto: CUDA when available, else the CPU.")
 
 
 class BakeStage(Stage):
     name = "bake"
-    version = "3"  # 2: bake.json holds no timings (they are in the manifest); 3: unseen surface filled
+    version = "4"  # 2: bake.json holds no timings (they are in the manifest); 3: unseen surface filled; 4: harmonically
     summary = "UV atlas and albedo texture from the colour network (vertex colours if the atlas fails)."
     Params = BakeParams
     inputs = ("cleanup", "train", "normalize")
@@ -51,7 +51,7 @@ class BakeStage(Stage):
             vertex_colour_function,
         )
         from capture2mesh.mesh.cleanup import repair_and_decimate
-        from capture2mesh.mesh.visibility import fill_from_nearest_seen, seen_vertices
+        from capture2mesh.mesh.visibility import FACING, TRUSTED_FACING, fill_unseen, view_cosines
 
         mesh = trimesh.load(ctx.input("cleanup", "mesh.ply"), process=False)
         figures: dict[str, Any] = {"faces_in": int(len(mesh.faces))}
@@ -59,8 +59,10 @@ class BakeStage(Stage):
             ctx.warn(f"decimating {len(mesh.faces)} → {params.max_atlas_faces} faces for the UV atlas")
             mesh = repair_and_decimate(mesh, params.max_atlas_faces)
         transforms = json.loads(ctx.input("normalize", "transforms.json").read_text())
-        seen = seen_vertices(mesh, transforms) if params.fill_unseen else np.ones(len(mesh.vertices), bool)
-        colours = fill_from_nearest_seen(mesh.vertices, np.asarray(mesh.visual.vertex_colors)[:, :3], seen)
+        cosines = view_cosines(mesh, transforms) if params.fill_unseen else np.ones(len(mesh.vertices))
+        seen = cosines > FACING
+        colours = fill_unseen(mesh.vertices, mesh.faces, np.asarray(mesh.visual.vertex_colors)[:, :3], seen,
+                              trusted=cosines > TRUSTED_FACING)
         figures.update(unseen_vertex_percent=round(100 * float(1 - seen.mean()), 2))
         ctx.output_dir("texture")
         started = time.perf_counter()
@@ -79,7 +81,7 @@ class BakeStage(Stage):
         texel_figures: dict[str, Any] = {}
         with ctx.progress("baking the albedo texture", None):
             image, coverage = bake_texture(atlas, params.texture_size,
-                                           seen_colours_only(colour, atlas, seen, texel_figures))
+                                           seen_colours_only(colour, atlas, seen, colours, texel_figures))
         Image.fromarray(image).save(ctx.output("texture/albedo.png"))
         np.savez(ctx.output("mesh.npz"), vertices=atlas.vertices, faces=atlas.faces,
                  colours=colours[atlas.source_vertex], uvs=atlas.uvs)

@@ -133,20 +133,24 @@ def vertex_colour_function(atlas: Atlas, vertex_colours: np.ndarray) -> ColourFu
     return colour
 
 
-def seen_colours_only(colour: ColourFunction, atlas: Atlas, seen: np.ndarray, figures: dict) -> ColourFunction:
+def seen_colours_only(colour: ColourFunction, atlas: Atlas, seen: np.ndarray, filled_colours: np.ndarray,
+                      figures: dict) -> ColourFunction:
     """`colour`, with the texels on surface no camera saw (their face's weighted vertices mostly
-    unseen; `seen` per original vertex) coloured as the nearest seen texel. Puts the unseen share of
-    the texels and the mean sRGB colours of the seen and unseen ones into `figures`."""
-    from capture2mesh.mesh.visibility import fill_from_nearest_seen
-
+    unseen; `seen` per original vertex) interpolated from `filled_colours`, the original vertices'
+    colours with the unseen ones filled from the seen surface round them (`visibility.fill_unseen`).
+    Puts the unseen share of the texels and the mean sRGB colours of the seen and unseen ones into
+    `figures`."""
     seen_corners = seen[atlas.source_vertex].astype(np.float64)
+    corner_colours = np.asarray(filled_colours)[atlas.source_vertex, :3].astype(np.float64)
 
     def filled(points: np.ndarray, faces: np.ndarray, weights: np.ndarray) -> np.ndarray:
-        values = colour(points, faces, weights)
+        result = colour(points, faces, weights)
         texel_seen = np.einsum("nk,nk->n", weights, seen_corners[atlas.faces[faces]]) > 0.5
-        result = fill_from_nearest_seen(points, values, texel_seen)
-        figures["unseen_texel_percent"] = round(100 * float(1 - texel_seen.mean()), 2) if len(points) else 0.0
-        for name, texels in (("seen", texel_seen), ("unseen", ~texel_seen)):
+        unseen = ~texel_seen
+        result[unseen] = np.round(np.einsum("nk,nkc->nc", weights[unseen],
+                                            corner_colours[atlas.faces[faces[unseen]]])).astype(result.dtype)
+        figures["unseen_texel_percent"] = round(100 * float(unseen.mean()), 2) if len(points) else 0.0
+        for name, texels in (("seen", texel_seen), ("unseen", unseen)):
             figures[f"{name}_mean_colour"] = (np.round(result[texels].mean(axis=0), 1).tolist()
                                               if texels.any() else None)
         return result

@@ -142,7 +142,7 @@ def test_bake_falls_back_to_vertex_colours_when_the_atlas_fails(tmp_path, monkey
     assert glb.visual.uv is None  # no atlas: colours only
 
 
-def test_surface_no_camera_saw_takes_the_colour_of_the_nearest_seen_surface(tmp_path):
+def test_surface_no_camera_saw_takes_the_colour_of_the_seen_surface_round_it(tmp_path):
     """The sphere's blue channel is its height: 0 at the bottom no camera sees, about 37 where the
     seen surface ends. Filled, the bottom is no darker than that rim; left as it was, it is black."""
     def bottom_blue(folder, fill_unseen: bool) -> tuple[dict, np.ndarray]:
