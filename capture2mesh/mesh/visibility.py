@@ -80,8 +80,9 @@ def fill_unseen(vertices: np.ndarray, faces: np.ndarray, colours: np.ndarray, se
     colours round it (`trusted`: the seen vertices seen nearly head-on; all seen ones if none is, or
     where not given): every other vertex is solved as the mean of its neighbours along the mesh's
     edges (a harmonic fill), so an unseen region blends the whole rim that bounds it, without seams
-    where the nearest rim changes. Seen vertices keep their colour. Unseen vertices no edge path joins to a source take the mean of their NEIGHBOURS
-    nearest sources; nothing changes where nothing, or everything, was seen."""
+    where the nearest rim changes. Seen vertices keep their colour. Unseen vertices no edge path
+    joins to a source take the mean of their NEIGHBOURS nearest sources; nothing changes where
+    nothing, or everything, was seen."""
     if seen.all() or not seen.any():
         return colours
     source = seen & trusted if trusted is not None and (seen & trusted).any() else seen
