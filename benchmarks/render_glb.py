@@ -6,6 +6,7 @@ side by side in one PNG: what a person sees in Blender, underside included.
 """
 
 import math
+import os
 import sys
 
 import bpy
@@ -53,6 +54,8 @@ for index, (azimuth, elevation) in enumerate(views):
     tiles.append(bpy.data.images.load(scene.render.filepath))
 
 strip = numpy.concatenate([numpy.array(t.pixels[:]).reshape(size, size, 4) for t in tiles], axis=1)
+for index in range(len(views)):
+    os.remove(f"{out}.view{index}.png")  # the tiles: only the strip is kept
 image = bpy.data.images.new("strip", width=size * len(tiles), height=size)
 image.pixels = strip.ravel().tolist()
 image.filepath_raw = out
