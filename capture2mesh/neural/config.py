@@ -47,7 +47,7 @@ class FieldConfig:
     frequencies: int = 6
     """Positional-encoding frequencies of the neus backbone (NeuS: 6)."""
     view_frequencies: int = 4
-    background_hidden: int = setting(64, "Width of the NeRF++ background network.", minimum=8, maximum=1024)
+    background_hidden: int = 64
     color_precision: Literal["float32", "auto", "bfloat16"] = setting(
         "float32", "The colour network's hidden layers: float32, or bfloat16 with float32 accumulation (auto: "
                    "bfloat16 where the hardware runs it natively). bfloat16 is faster, less accurate.")
