@@ -11,7 +11,6 @@ Writes benchmarks/results/<date>-<host>-unseen-<commit>.md.
 from __future__ import annotations
 
 import json
-import re
 import socket
 import sys
 import time
@@ -25,45 +24,27 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from run import RESULTS, _commit, machine
 
 from capture2mesh.engine.runner import RunRecord, stage_folder
+from capture2mesh.evaluation.synthetic import unit_to_truth
 from capture2mesh.mesh.visibility import FACING, NEIGHBOURS, fill_unseen, view_cosines
-from capture2mesh.synthetic.render import to_srgb8
+from capture2mesh.synthetic.render import lit, to_srgb8
 from capture2mesh.synthetic.scene import NoiseTexture, build_scene
 
 TRUSTED = (None, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
-LIGHT = np.array([0.4, -0.3, 0.87]) / np.linalg.norm([0.4, -0.3, 0.87])  # synthetic/render.py's light
 
 
-def rendered_truth(example: Path, transforms: dict, points: np.ndarray) -> np.ndarray | None:
-    """The sRGB colour the example was rendered with at `points` (normalized coordinates), shaded as
-    the renderer shades it; None where the example is not the procedural object or its cameras do not
-    match ours within 1 % of the orbit."""
+def rendered_truth(example: Path, transforms: Path, points: np.ndarray) -> np.ndarray | None:
+    """The sRGB colour the example was rendered with at `points` (normalized coordinates of the run
+    whose normalize `transforms` are given), shaded as the renderer shades it; None where the example
+    is not the procedural object."""
     scene = json.loads((example / "scene.json").read_text())
     if scene["spec"].get("mesh"):
         return None
-    truth_frames = json.loads((example / "transforms.json").read_text())["frames"]
-    ours, theirs = [], []
-    for frame in transforms["frames"]:
-        index = int(re.findall(r"\d+", Path(frame["file_path"]).name)[-1])
-        if index < len(truth_frames):
-            ours.append(np.asarray(frame["transform_matrix"])[:3, 3])
-            theirs.append(np.asarray(truth_frames[index]["transform_matrix"])[:3, 3])
-    ours, theirs = np.asarray(ours), np.asarray(theirs)
-    a, b = ours - ours.mean(0), theirs - theirs.mean(0)  # similarity ours → scene (Umeyama)
-    u, s, vt = np.linalg.svd(b.T @ a)
-    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
-    rotation, scale = u @ d @ vt, float((s * np.diag(d)).sum() / (a ** 2).sum())
-    residual = np.linalg.norm(scale * a @ rotation.T - b, axis=1).max()
-    if residual > 0.01 * np.linalg.norm(b, axis=1).mean():
-        return None
-    scene_points = scale * (points - ours.mean(0)) @ rotation.T + theirs.mean(0)
     truth = trimesh.load(example / "object.ply", process=False)
+    scene_points = trimesh.transform_points(points, unit_to_truth(example, transforms))
     _, nearest = cKDTree(truth.vertices).query(scene_points)
-    parts = build_scene(np.random.default_rng(scene["spec"]["seed"]), truth, None)
-    texture = parts[0].colour
+    texture = build_scene(np.random.default_rng(scene["spec"]["seed"]), truth, None)[0].colour
     assert isinstance(texture, NoiseTexture)
-    albedo = texture(truth.vertices[nearest])
-    lambert = np.clip(truth.vertex_normals[nearest] @ LIGHT, 0.0, 1.0)[:, None]
-    return to_srgb8(albedo * (0.35 + 0.75 * lambert)).astype(np.float64)
+    return to_srgb8(lit(texture(truth.vertices[nearest]), truth.vertex_normals[nearest])).astype(np.float64)
 
 
 def nearest_seen_mean(points: np.ndarray, colours: np.ndarray, seen: np.ndarray) -> np.ndarray:
@@ -77,13 +58,13 @@ def nearest_seen_mean(points: np.ndarray, colours: np.ndarray, seen: np.ndarray)
 def rows_for(work: Path) -> list[str]:
     record = RunRecord.load(work)
     mesh = trimesh.load(stage_folder(work, "cleanup", record.keys["cleanup"]) / "mesh.ply", process=False)
-    transforms = json.loads((stage_folder(work, "normalize", record.keys["normalize"]) / "transforms.json")
-                            .read_text())
+    transforms_path = stage_folder(work, "normalize", record.keys["normalize"]) / "transforms.json"
+    transforms = json.loads(transforms_path.read_text())
     colours = np.asarray(mesh.visual.vertex_colors)[:, :3].astype(np.float64)
     cosines = view_cosines(mesh, transforms)
     seen = cosines > FACING
     example = Path(record.source).parent if record.source else None
-    truth = (rendered_truth(example, transforms, np.asarray(mesh.vertices))
+    truth = (rendered_truth(example, transforms_path, np.asarray(mesh.vertices))
              if example and (example / "scene.json").exists() else None)
     reference = colours[seen].mean(axis=0)
     fills = {"as trained": colours, "16 nearest seen": nearest_seen_mean(mesh.vertices, colours, seen)}

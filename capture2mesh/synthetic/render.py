@@ -94,7 +94,6 @@ class Renderer:
         counts = [len(part.mesh.faces) for part in parts]
         self.part_of_face = np.repeat(np.arange(len(parts)), counts)
         self.first_face = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        self.light = np.array([0.4, -0.3, 0.87]) / np.linalg.norm([0.4, -0.3, 0.87])
 
     def render(self, camera_to_world: np.ndarray, K: np.ndarray, width: int, height: int,
                supersample: int) -> tuple[np.ndarray, np.ndarray]:
@@ -119,14 +118,23 @@ class Renderer:
             if part.shaded:
                 normals = _smooth_normals(part.mesh, local_faces, points[chosen])
                 facing = np.sign(-(normals * directions[rays[chosen]]).sum(1, keepdims=True))
-                lambert = np.clip((normals * facing) @ self.light, 0.0, 1.0)[:, None]
-                albedo = albedo * (0.35 + 0.75 * lambert)
+                albedo = lit(albedo, normals * facing)
             colour[rays[chosen]] = albedo
             if part.name == "object":
                 is_object[rays[chosen]] = 1.0
         colour = colour.reshape(height, s, width, s, 3).mean(axis=(1, 3))
         coverage = is_object.reshape(height, s, width, s).mean(axis=(1, 3))
         return colour, coverage
+
+
+LIGHT = np.array([0.4, -0.3, 0.87]) / np.linalg.norm([0.4, -0.3, 0.87])
+"""The direction the light of every rendered capture comes from (scene coordinates, z up)."""
+
+
+def lit(albedo: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Linear colour of surface `albedo` (N×3) with `normals` (N×3, towards the viewer): an ambient
+    0.35 plus 0.75 of the Lambert term of LIGHT."""
+    return albedo * (0.35 + 0.75 * np.clip(normals @ LIGHT, 0.0, 1.0)[:, None])
 
 
 def _smooth_normals(mesh: trimesh.Trimesh, faces: np.ndarray, points: np.ndarray) -> np.ndarray:
