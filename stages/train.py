@@ -73,7 +73,7 @@ def kernel_backend(device_type: str) -> tuple[str, str | None]:
 
 class TrainStage(Stage):
     name = "train"
-    version = "14"  # 11: the held-out PSNR during the run (psnr_by_step, bought); 12–14: per-photo exposure
+    version = "15"  # 11: held-out PSNR during the run; 12–14: per-photo exposure; 15: far samples skipped
     summary = "Train the SDF and colour fields with Hi-NeuS (no masks)."
     Params = TrainParams
     inputs = ("normalize",)
@@ -143,7 +143,7 @@ class TrainStage(Stage):
                 "psnr_by_step": result.psnr_by_step, **({"bought": bought} if bought else {}),
                 **result.exposure,
                 "holdout_views": result.holdout_views, "inv_s": round(result.inv_s, 2),
-                "color_fraction": result.color_fraction,
+                "color_fraction": result.color_fraction, "sdf_fraction": result.sdf_fraction,
                 "final_losses": result.losses, "resumed_from_step": result.resumed_from,
                 "pixels_outside_sphere_percent": result.pixels_outside_sphere_percent,
                 **({"thread_switches": governor.switches} if governor is not None else {}),

@@ -141,16 +141,26 @@ def onto_surface(field: SDFField, targets: torch.Tensor, max_shift: float) -> to
     return (targets - sdf.reshape(-1, 1).clamp(-max_shift, max_shift) * direction).detach()
 
 
-def pick_queries(weights: torch.Tensor, sdf: torch.Tensor, config: HiNeusConfig,
-                 generator: torch.Generator | None) -> torch.Tensor:
+def pick_queries(weights: torch.Tensor, sdf: torch.Tensor, config: HiNeusConfig, generator: torch.Generator | None,
+                 evaluated: torch.Tensor | None = None, anywhere: torch.Tensor | None = None) -> torch.Tensor:
     """Indices of the ray samples that are pulled to surface points x_q (HiNeusConfig.geo_queries),
-    among those within `geo_band` cells of the zero level set when a band is set."""
-    if config.geo_band <= 0:
-        if config.geo_queries == "weights":
-            return torch.multinomial(weights + 1e-6, config.geo_points, replacement=True, generator=generator)
+    among those within `geo_band` cells of the zero level set when a band is set. Where the
+    renderer skipped samples far from any surface (RenderOutput.evaluated), only evaluated ones are
+    picked; "any sample" then draws from the one per ray it evaluated wherever it lay (`anywhere`),
+    which is a uniform draw over all samples (each one once while there are enough)."""
+    if config.geo_band <= 0 and config.geo_queries == "samples":
+        if anywhere is not None and config.geo_points <= len(anywhere):
+            order = torch.randperm(len(anywhere), device=weights.device, generator=generator)
+            return anywhere[order[:config.geo_points]]
+        if anywhere is not None:
+            return anywhere[torch.randint(len(anywhere), (config.geo_points,), device=weights.device,
+                                          generator=generator)]
         return torch.randint(len(weights), (config.geo_points,), device=weights.device, generator=generator)
-    near = (sdf.abs() < config.geo_band * 2.0 / config.buffer_resolution).to(weights.dtype)
-    odds = near * (weights + 1e-6) if config.geo_queries == "weights" else near
+    odds = weights + 1e-6 if config.geo_queries == "weights" else torch.ones_like(weights)
+    if config.geo_band > 0:
+        odds = odds * (sdf.abs() < config.geo_band * 2.0 / config.buffer_resolution).to(weights.dtype)
+    if evaluated is not None:
+        odds = torch.zeros_like(odds).index_copy(0, evaluated, odds[evaluated])
     # + 1e-12: with no sample in the band the draw is uniform, not an error (and no host sync to check)
     return torch.multinomial(odds + 1e-12, config.geo_points, replacement=True, generator=generator)
 
@@ -273,7 +283,8 @@ class Refinement:
             return None
         if config.geo_project:
             targets = onto_surface(field, targets, 2.0 / config.buffer_resolution)
-        pick = pick_queries(out.weights.detach().reshape(-1), out.sdf.detach().reshape(-1), config, generator)
+        pick = pick_queries(out.weights.detach().reshape(-1), out.sdf.detach().reshape(-1), config, generator,
+                            out.evaluated, out.anywhere)
         loss, terms = geometric_loss(field, out.points.reshape(-1, 3)[pick], out.sdf.reshape(-1)[pick],
                                      out.gradients.reshape(-1, 3)[pick], targets, self.previous,
                                      self.sampler.support, config.buffer_resolution, config)

@@ -28,8 +28,21 @@ class RenderOutput:
     gradients: torch.Tensor  # C, S, 3: ∇f (differentiable)
     depth: torch.Tensor  # R (0 where the ray misses the sphere)
     crossing: torch.Tensor  # R bool: the rays the per-sample tensors belong to
-    laplacian: torch.Tensor | None = None  # C·S: Δf, where the backbone gives it (neuralangelo)
+    laplacian: torch.Tensor | None = None  # Δf of the evaluated samples, where the backbone gives it (neuralangelo)
     color_fraction: float = 1.0  # share of the samples the colour network was evaluated on
+    evaluated: torch.Tensor | None = None
+    """Flat indices (into C·S) of the samples the SDF network ran on, None: all of them. The others
+    lie where the coarse pass puts them far from any surface (RenderConfig.skip_empty): their sdf is
+    the coarse pass's, interpolated and detached, their gradient zero and their weight negligible."""
+    anywhere: torch.Tensor | None = None
+    """Flat indices of one sample per ray drawn uniformly along it, always evaluated (None: every
+    sample was): losses that need samples anywhere (the eikonal term, L_geo's queries) draw from them."""
+    sdf_fraction: float = 1.0  # share of the samples the SDF network was evaluated on
+
+    def evaluated_gradients(self) -> torch.Tensor:
+        """∇f (… × 3) of the samples the SDF network ran on."""
+        flat = self.gradients.reshape(-1, 3)
+        return flat if self.evaluated is None else flat[self.evaluated]
 
 
 def sphere_interval(origins: torch.Tensor, directions: torch.Tensor, min_near: float = 0.05):
@@ -105,7 +118,7 @@ def render_rays(fields: Fields, origins: torch.Tensor, directions: torch.Tensor,
         out = _foreground(fields, origins, directions, near, far, config, cos_anneal, generator, create_graph)
         return RenderOutput(out.color + (1 - out.opacity)[:, None] * background, out.opacity, out.weights,
                             out.points, out.sdf, out.gradients, out.depth, crossing, out.laplacian,
-                            out.color_fraction)
+                            out.color_fraction, out.evaluated, out.anywhere, out.sdf_fraction)
     index = crossing.nonzero().squeeze(1)
     rays, samples = len(origins), config.coarse_samples + config.fine_samples
     zeros = origins.new_zeros(rays)
@@ -118,7 +131,7 @@ def render_rays(fields: Fields, origins: torch.Tensor, directions: torch.Tensor,
     color = background.index_copy(0, index, out.color + (1 - out.opacity)[:, None] * background[index])
     return RenderOutput(color, zeros.index_copy(0, index, out.opacity), out.weights, out.points, out.sdf,
                         out.gradients, zeros.index_copy(0, index, out.depth), crossing, out.laplacian,
-                        out.color_fraction)
+                        out.color_fraction, out.evaluated, out.anywhere, out.sdf_fraction)
 
 
 @dataclass
@@ -134,33 +147,85 @@ class _Foreground:
     depth: torch.Tensor
     laplacian: torch.Tensor | None
     color_fraction: float
+    evaluated: torch.Tensor | None
+    anywhere: torch.Tensor | None
+    sdf_fraction: float
 
 
 def _foreground(fields: Fields, origins, directions, near, far, config: RenderConfig, cos_anneal: float,
                 generator: torch.Generator | None, create_graph: bool) -> _Foreground:
-    """NeuS inside the unit sphere, for rays that cross it: coarse samples place the fine ones."""
+    """NeuS inside the unit sphere, for rays that cross it: coarse samples place the fine ones, and
+    (skip_empty) tell which samples lie too far from any surface to need the SDF network."""
     rays, device = len(origins), origins.device
     steps = torch.linspace(0, 1, config.coarse_samples + 1, device=device)[:-1]
     jitter = torch.rand(rays, config.coarse_samples, device=device, generator=generator) / config.coarse_samples
-    t = near[:, None] + (far - near)[:, None] * (steps[None] + jitter)
+    coarse_t = near[:, None] + (far - near)[:, None] * (steps[None] + jitter)
     with torch.no_grad():  # NeuS up-sampling: place fine samples where a sharp SDF density would be
-        points = origins[:, None] + directions[:, None] * t[..., None]
-        sdf = fields.sdf.sdf(points.reshape(-1, 3)).reshape(rays, -1)
-        mid_sdf, dt = (sdf[:, 1:] + sdf[:, :-1]) / 2, (t[:, 1:] - t[:, :-1]).clamp_min(1e-5)
-        cos = ((sdf[:, 1:] - sdf[:, :-1]) / dt).clamp(-1e3, 0.0)
+        points = origins[:, None] + directions[:, None] * coarse_t[..., None]
+        coarse_sdf = fields.sdf.sdf(points.reshape(-1, 3)).reshape(rays, -1)
+        mid_sdf, dt = (coarse_sdf[:, 1:] + coarse_sdf[:, :-1]) / 2, (coarse_t[:, 1:] - coarse_t[:, :-1]).clamp_min(1e-5)
+        cos = ((coarse_sdf[:, 1:] - coarse_sdf[:, :-1]) / dt).clamp(-1e3, 0.0)
         alpha = neus_alpha(mid_sdf, cos, dt, torch.tensor(config.upsample_inv_s, device=device))
-        fine = _sample_pdf(t, composite(alpha), config.fine_samples, generator)
-    t = torch.sort(torch.cat([t, fine], -1), -1).values
+        fine = _sample_pdf(coarse_t, composite(alpha), config.fine_samples, generator)
+    t = torch.sort(torch.cat([coarse_t, fine], -1), -1).values
     dists = torch.cat([t[:, 1:] - t[:, :-1], (far - t[:, -1:].squeeze(-1)).clamp_min(1e-3)[:, None]], -1)
     mid = t + dists / 2
     points = origins[:, None] + directions[:, None] * mid[..., None]
-    sdf, features, gradients, laplacian = fields.sdf.with_derivatives(points.reshape(-1, 3), create_graph=create_graph)
-    weights = rendering_weights(sdf, gradients, directions, dists, fields.variance.inv_s(), cos_anneal, config.native)
+    inv_s = fields.variance.inv_s()
+    evaluated = anywhere = None
+    if config.skip_empty:
+        guess, far_from_surface = _far_from_surface(coarse_t, coarse_sdf, t, dists, float(inv_s.detach()),
+                                                    config.skip_margin)
+        if create_graph:  # one sample per ray anywhere along it, for the losses that need empty space too
+            anywhere = (torch.arange(rays, device=device) * mid.shape[1]
+                        + torch.randint(mid.shape[1], (rays,), device=device, generator=generator))
+            far_from_surface.view(-1)[anywhere] = False
+        evaluated = (~far_from_surface).view(-1).nonzero().squeeze(1)
+        sdf, features, gradients, laplacian = _evaluate_some(fields, points.reshape(-1, 3), evaluated,
+                                                             guess.reshape(-1), create_graph)
+    else:
+        sdf, features, gradients, laplacian = fields.sdf.with_derivatives(points.reshape(-1, 3),
+                                                                          create_graph=create_graph)
+    weights = rendering_weights(sdf, gradients, directions, dists, inv_s, cos_anneal, config.native)
     colors, seen = _sample_colors(fields, points.reshape(-1, 3), directions, gradients, features,
                                   weights.detach().reshape(-1), config.color_min_weight)
     foreground = (weights[..., None] * colors.reshape(rays, -1, 3)).sum(1)
+    share = 1.0 if evaluated is None else len(evaluated) / max(sdf.numel(), 1)
     return _Foreground(foreground, weights.sum(-1), weights, points, sdf.reshape(rays, -1),
-                       gradients.reshape(rays, -1, 3), (weights * mid).sum(-1), laplacian, seen)
+                       gradients.reshape(rays, -1, 3), (weights * mid).sum(-1), laplacian, seen, evaluated,
+                       anywhere, share)
+
+
+@torch.no_grad()
+def _far_from_surface(coarse_t: torch.Tensor, coarse_sdf: torch.Tensor, t: torch.Tensor, dists: torch.Tensor,
+                      inv_s: float, margin: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """For each section [t, t + dist] (rays × S): the SDF at its middle interpolated from the two
+    coarse samples around it, and whether it is far from any surface: both have |f| above
+    margin / inv_s + 2 × the farthest the section reaches from the nearer of them, on the same side.
+    An SDF with |∇f| ≤ 2 then has no zero in the section, so its opacity is below e^−margin in front
+    of a surface (f > 0) and, inside the object (f < 0), behind one that has taken the ray's weight."""
+    mid = t + dists / 2
+    last = coarse_t.shape[1] - 1
+    right = torch.searchsorted(coarse_t.contiguous(), mid.contiguous()).clamp(1, last)
+    left = right - 1
+    t0, t1 = coarse_t.gather(1, left), coarse_t.gather(1, right)
+    f0, f1 = coarse_sdf.gather(1, left), coarse_sdf.gather(1, right)
+    reach = torch.maximum(torch.maximum((t1 - t0) / 2, t0 - t), t + dists - t1)
+    band = margin / max(inv_s, 1e-6) + 2 * reach
+    far = (torch.minimum(f0, f1) > band) | (torch.maximum(f0, f1) < -band)
+    share = ((mid - t0) / (t1 - t0).clamp_min(1e-6)).clamp(0.0, 1.0)
+    return f0 + (f1 - f0) * share, far
+
+
+def _evaluate_some(fields: Fields, points: torch.Tensor, index: torch.Tensor, guess: torch.Tensor,
+                   create_graph: bool):
+    """SDF, feature, ∇f of all `points`, with the network run only on those at `index`: elsewhere
+    the SDF is `guess` (no gradient), the feature and ∇f zero. Δf (neuralangelo) of the evaluated ones."""
+    sdf, features, gradients, laplacian = fields.sdf.with_derivatives(points[index], create_graph=create_graph)
+    count = len(points)
+    return (guess.to(sdf.dtype).index_copy(0, index, sdf),
+            features.new_zeros(count, features.shape[1]).index_copy(0, index, features),
+            gradients.new_zeros(count, 3).index_copy(0, index, gradients), laplacian)
 
 
 def _sample_colors(fields: Fields, points, directions, gradients, features, weights: torch.Tensor,

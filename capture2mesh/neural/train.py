@@ -59,6 +59,9 @@ class TrainResult:
     """The held-out PSNR with each half of a photo graded at the exposure fitted on its other half."""
     exposure: dict = field(default_factory=dict)
     """The learned per-photo gains (Exposure.figures); empty with photo_exposure off."""
+    sdf_fraction: float = 1.0
+    """The mean over this run's steps of the share of ray samples the SDF network ran on
+    (RenderConfig.skip_empty skips the rest); samples_per_second counts every ray sample."""
 
 
 def build_fields(config: TrainConfig, device: torch.device) -> Fields:
@@ -154,7 +157,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
     checks = [fraction for fraction in PSNR_CHECKS if fraction * config.steps > start]
     psnr_by_step: list[dict] = []
     began, last = time.perf_counter(), {}
-    step = start
+    step, evaluated_share = start, 0.0
     while step < config.steps:
         for group, rate in zip(optimizer.param_groups, base_rates):
             group["lr"] = rate * learning_rate_factor(step, config)
@@ -167,9 +170,12 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         color = out.color if exposure is None else exposure.expose(out.color, photo)
 
         loss_rgb = (color - target).abs().mean()  # L1, as NeuS (eq. 2 uses L2; L1 is robuster)
-        loss_eik = eikonal_loss(out.gradients, config.render.native)  # eq. 9
+        # eq. 9 over every ray sample, a skipped one counting 0 (|∇f| − 1 is small far from the surface)
+        loss_eik = eikonal_loss(out.evaluated_gradients(), config.render.native) * out.sdf_fraction
         loss = loss_rgb + config.w_eikonal * loss_eik
-        terms = {"rgb": loss_rgb.item(), "eikonal": loss_eik.item(), "color_fraction": out.color_fraction}
+        terms = {"rgb": loss_rgb.item(), "eikonal": loss_eik.item(), "color_fraction": out.color_fraction,
+                 "sdf_fraction": out.sdf_fraction}
+        evaluated_share += out.sdf_fraction
         if out.laplacian is not None and config.w_curvature > 0:
             loss_curvature = fixed_order_mean(out.laplacian.abs())
             loss = loss + config.w_curvature * loss_curvature
@@ -231,11 +237,12 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
     return fields, TrainResult(
         config.steps, round(seconds, 2),
         round(steps_run * config.rays_per_step * samples_per_ray / max(seconds, 1e-9), 1),
-        {k: round(v, 6) for k, v in last.items() if isinstance(v, float) and k != "color_fraction"},
+        {k: round(v, 6) for k, v in last.items() if isinstance(v, float) and not k.endswith("_fraction")},
         fields.variance.inv_s().detach().item(), round(last.get("color_fraction", 1.0), 3), psnr, len(held_out),
         start, history, round(100 * len(bank.missing) / len(bank.rgb), 1), config,
         pace.first_estimate if pace is not None else 0, psnr_by_step, matched,
-        exposure.figures([view.name for view in training_views]) if exposure is not None else {})
+        exposure.figures([view.name for view in training_views]) if exposure is not None else {},
+        round(evaluated_share / max(steps_run, 1), 3))
 
 
 def _psnr_row(step: int, seconds: float, psnr: float) -> dict:
