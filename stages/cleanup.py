@@ -39,8 +39,9 @@ a cut that keeps less has taken part of the object with its support (docs/decisi
 
 class CleanupStage(Stage):
     name = "cleanup"
-    # 17: small holes closed after decimation too; 18: candidate supports, scored; 19, 20: their order
-    version = "22"
+    # 17: small holes closed after decimation too; 18: candidate supports, scored; 19, 20: their order;
+    # 23: a cut keeping 95 % of the support beats an uncut sheet of it
+    version = "23"
     summary = "Remove ground, floaters and background shell; repair; decimate to the detail budget."
     Params = CleanupParams
     inputs = ("extract", "normalize", "frames")

@@ -12,9 +12,11 @@ support at all. Each is cut away (`cleanup.isolate_object`), then scored without
   sheet of table or wall kept with the object spreads it.
 
 The choice: of the candidates within `SUPPORT_TOLERANCE` points of the best support kept, the
-first, unless a later one is clearly more compact and keeps as much support (`SPREAD_TIE`). A
-capture without sparse points (given poses) has nothing to judge by and takes the first plane
-found, cut with its raised patches.
+first, unless a later one is clearly more compact and keeps as much support (`SPREAD_TIE`). Where
+that leaves the support uncut, a cut that keeps `SUPPORT_ENOUGH` of the support and is far more
+compact (`SPREAD_CLEAR`) is taken instead: what the cut lost is a few points at its edge, what it
+removed a sheet of support. A capture without sparse points (given poses) has nothing to judge by
+and takes the first plane found, cut with its raised patches.
 """
 
 from __future__ import annotations
@@ -41,6 +43,9 @@ told apart by compactness (sparse points near a cut's edge come and go by about 
 SPREAD_TIE, SUPPORT_STEP = 0.03, 0.5
 """A candidate later in the order of preference is taken over an earlier one only when it is more
 compact by this share and keeps its sparse support within this many points."""
+SUPPORT_ENOUGH, SPREAD_CLEAR = 95.0, 0.1
+"""A cut keeping at least this share (percent, the level cleanup warns below) of the sparse support and
+more compact by this share than no cut at all is taken over no cut, however much more the uncut mesh keeps."""
 SAME_PLANE_DEG, SAME_PLANE_DISTANCE = 10.0, 0.05
 """A mesh plane this close in angle and height (unit radii) to the sparse points' ground is that ground."""
 
@@ -142,12 +147,19 @@ def choose(isolations: list[Isolation]) -> tuple[Isolation, str]:
         return (planes or found)[0], "no sparse point to judge by: the first plane found, with its raised patches"
     best = max(iso.support_kept_percent for iso in judged)
     equals = [iso for iso in judged if iso.support_kept_percent >= best - SUPPORT_TOLERANCE]
-    if len(equals) == 1:
-        return equals[0], "it keeps the most sparse support"
-    chosen = equals[0]
-    for later in equals[1:]:
-        if later.spread < chosen.spread * (1 - SPREAD_TIE) \
-                and later.support_kept_percent >= chosen.support_kept_percent - SUPPORT_STEP:
-            chosen = later
-    return chosen, (f"of the cuts within {SUPPORT_TOLERANCE:g} points of the best sparse support, the first that no "
-                    f"later one beats by {100 * SPREAD_TIE:g} % in compactness without losing sparse support")
+    chosen, reason = equals[0], "it keeps the most sparse support"
+    if len(equals) > 1:
+        for later in equals[1:]:
+            if later.spread < chosen.spread * (1 - SPREAD_TIE) \
+                    and later.support_kept_percent >= chosen.support_kept_percent - SUPPORT_STEP:
+                chosen = later
+        reason = (f"of the cuts within {SUPPORT_TOLERANCE:g} points of the best sparse support, the first that no "
+                  f"later one beats by {100 * SPREAD_TIE:g} % in compactness without losing sparse support")
+    if chosen.support.plane is None:  # uncut: a sheet of the support may spread the mesh
+        compact = [iso for iso in judged if iso.support.plane is not None
+                   and iso.support_kept_percent >= SUPPORT_ENOUGH and iso.spread <= chosen.spread * (1 - SPREAD_CLEAR)]
+        if compact:
+            return compact[0], (f"it keeps {compact[0].support_kept_percent:g} % of the sparse support, and uncut the "
+                                f"mesh spreads {100 * (chosen.spread / compact[0].spread - 1):.0f} % farther from the "
+                                "centre: a sheet of the support")
+    return chosen, reason

@@ -84,7 +84,7 @@ class RayBank:
         if misses:
             drawn = torch.randint(len(self.missing), (misses,), device=device, generator=generator)
             index = torch.cat([index, self.missing[drawn]])
-        return self.origins[index], self.directions[index], self.rgb[index], self.photo[index]
+        return tuple(t.index_select(0, index) for t in (self.origins, self.directions, self.rgb, self.photo))
 
 
 def split_views(views: list[View], holdout_every: int) -> tuple[list[View], list[View]]:

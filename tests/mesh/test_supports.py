@@ -123,6 +123,24 @@ def test_a_later_cut_must_be_clearly_more_compact_and_keep_the_support():
     assert choose([first, second])[0] is first
 
 
+def test_a_cut_keeping_enough_support_beats_an_uncut_sheet_of_support():
+    """A cut that loses a few sparse points at its edge, past the tolerance, against no cut, which keeps
+    them and a sheet of table that spreads the mesh."""
+    body = trimesh.creation.icosphere(subdivisions=3, radius=0.3)
+    points = body.vertices[::3]
+    plane = GroundPlane(np.array([0.0, 0.0, 1.0]), -0.5, 0.3)
+    cut = isolate(body, Support("sparse points", plane, True), points, **OPTIONS)
+    uncut = isolate(body, Support("none", None), points, **OPTIONS)
+    cut.support_kept_percent, uncut.support_kept_percent = 96.4, 99.9
+    cut.spread, uncut.spread = 0.52, 0.63
+    chosen, reason = choose([cut, uncut])
+    assert chosen is cut and "sheet of the support" in reason and "21 %" in reason
+    uncut.spread = 0.55  # hardly more spread: what the cut lost decides
+    assert choose([cut, uncut])[0] is uncut
+    uncut.spread, cut.support_kept_percent = 0.63, 90.0  # a cut through the object
+    assert choose([cut, uncut])[0] is uncut
+
+
 def test_a_base_step_with_sparse_points_is_kept_with_the_object():
     """A body on a wider, low base step (0.06 over the floor, 0.15 proud of the body) on a floor slab:
     the step is low and outside the body's footprint, like a bump of the ground, but SfM saw it."""
