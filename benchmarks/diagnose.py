@@ -116,7 +116,8 @@ def geo_push(work: Path, train_key: str, batches: int) -> None:
     for _ in range(batches):
         origins, directions, _, _ = bank.sample(config.rays_per_step, generator)
         out = render_rays(fields, origins, directions, config.render, 1.0, generator)
-        pick = hi_neus.pick_queries(out.weights.detach().reshape(-1), out.sdf.detach().reshape(-1), geo, generator)
+        pick = hi_neus.pick_queries(out.weights.detach().reshape(-1), out.sdf.detach().reshape(-1), geo, generator,
+                                    out.evaluated, out.anywhere)
         queries, sdf, normals = (out.points.reshape(-1, 3)[pick], out.sdf.reshape(-1)[pick],
                                  out.gradients.reshape(-1, 3)[pick])
         targets = sampler.draw(geo.target_count, generator)
