@@ -37,10 +37,12 @@ class RenderOutput:
     anywhere: torch.Tensor | None = None
     """Flat indices of one sample per ray drawn uniformly along it, always evaluated (None: every
     sample was): losses that need samples anywhere (the eikonal term, L_geo's queries) draw from them."""
-    stand_ins: torch.Tensor | None = None
-    """The `anywhere` samples that lay far from any surface, evaluated only as drawn: each stands for
-    the far samples of its ray (eikonal_estimate)."""
     sdf_fraction: float = 1.0  # share of the samples the SDF network was evaluated on
+
+    def evaluated_gradients(self) -> torch.Tensor:
+        """∇f (… × 3) of the samples the SDF network ran on."""
+        flat = self.gradients.reshape(-1, 3)
+        return flat if self.evaluated is None else flat[self.evaluated]
 
 
 def sphere_interval(origins: torch.Tensor, directions: torch.Tensor, min_near: float = 0.05):
@@ -95,22 +97,6 @@ def eikonal_loss(gradients: torch.Tensor, native: bool = True) -> torch.Tensor:
     return repeatable.fixed_order_mean((flat.norm(dim=-1) - 1) ** 2)
 
 
-def eikonal_estimate(out: RenderOutput, native: bool = True) -> torch.Tensor:
-    """Eq. 9's mean (|∇f| − 1)² over every sample of the rendered rays, where the renderer skipped
-    some (RenderOutput.evaluated): the evaluated samples count as themselves, and each stand-in,
-    drawn uniformly among its ray's S samples, once more S − 1 times, which in expectation is the sum
-    over its ray's skipped samples. The empty space and the inside keep their regularisation."""
-    flat = out.gradients.reshape(-1, 3)
-    if out.evaluated is None:
-        return eikonal_loss(flat, native)
-    total = eikonal_loss(flat[out.evaluated], native) * len(out.evaluated)
-    if out.stand_ins is not None and len(out.stand_ins):
-        samples_per_ray = out.gradients.shape[1]
-        far = flat[out.stand_ins]
-        total = total + (samples_per_ray - 1) * ((far.norm(dim=-1) - 1) ** 2).sum()
-    return total / max(len(flat), 1)
-
-
 def _sample_pdf(bins: torch.Tensor, weights: torch.Tensor, count: int, generator: torch.Generator | None):
     pdf = (weights + 1e-5) / (weights + 1e-5).sum(-1, keepdim=True)
     cdf = torch.cat([torch.zeros_like(pdf[:, :1]), pdf.cumsum(-1)], -1)
@@ -132,7 +118,7 @@ def render_rays(fields: Fields, origins: torch.Tensor, directions: torch.Tensor,
         out = _foreground(fields, origins, directions, near, far, config, cos_anneal, generator, create_graph)
         return RenderOutput(out.color + (1 - out.opacity)[:, None] * background, out.opacity, out.weights,
                             out.points, out.sdf, out.gradients, out.depth, crossing, out.laplacian,
-                            out.color_fraction, out.evaluated, out.anywhere, out.stand_ins, out.sdf_fraction)
+                            out.color_fraction, out.evaluated, out.anywhere, out.sdf_fraction)
     index = crossing.nonzero().squeeze(1)
     rays, samples = len(origins), config.coarse_samples + config.fine_samples
     zeros = origins.new_zeros(rays)
@@ -145,7 +131,7 @@ def render_rays(fields: Fields, origins: torch.Tensor, directions: torch.Tensor,
     color = background.index_copy(0, index, out.color + (1 - out.opacity)[:, None] * background[index])
     return RenderOutput(color, zeros.index_copy(0, index, out.opacity), out.weights, out.points, out.sdf,
                         out.gradients, zeros.index_copy(0, index, out.depth), crossing, out.laplacian,
-                        out.color_fraction, out.evaluated, out.anywhere, out.stand_ins, out.sdf_fraction)
+                        out.color_fraction, out.evaluated, out.anywhere, out.sdf_fraction)
 
 
 @dataclass
@@ -163,7 +149,6 @@ class _Foreground:
     color_fraction: float
     evaluated: torch.Tensor | None
     anywhere: torch.Tensor | None
-    stand_ins: torch.Tensor | None
     sdf_fraction: float
 
 
@@ -187,14 +172,13 @@ def _foreground(fields: Fields, origins, directions, near, far, config: RenderCo
     mid = t + dists / 2
     points = origins[:, None] + directions[:, None] * mid[..., None]
     inv_s = fields.variance.inv_s()
-    evaluated = anywhere = stand_ins = None
+    evaluated = anywhere = None
     if config.skip_empty:
         guess, far_from_surface = _far_from_surface(coarse_t, coarse_sdf, t, dists, float(inv_s.detach()),
                                                     config.skip_margin)
         if create_graph:  # one sample per ray anywhere along it, for the losses that need empty space too
             anywhere = (torch.arange(rays, device=device) * mid.shape[1]
                         + torch.randint(mid.shape[1], (rays,), device=device, generator=generator))
-            stand_ins = anywhere[far_from_surface.view(-1)[anywhere]]
             far_from_surface.view(-1)[anywhere] = False
         evaluated = (~far_from_surface).view(-1).nonzero().squeeze(1)
         sdf, features, gradients, laplacian = _evaluate_some(fields, points.reshape(-1, 3), evaluated,
@@ -209,7 +193,7 @@ def _foreground(fields: Fields, origins, directions, near, far, config: RenderCo
     share = 1.0 if evaluated is None else len(evaluated) / max(sdf.numel(), 1)
     return _Foreground(foreground, weights.sum(-1), weights, points, sdf.reshape(rays, -1),
                        gradients.reshape(rays, -1, 3), (weights * mid).sum(-1), laplacian, seen, evaluated,
-                       anywhere, stand_ins, share)
+                       anywhere, share)
 
 
 @torch.no_grad()

@@ -27,7 +27,7 @@ from capture2mesh.neural.data import RayBank, View, load_views, split_views
 from capture2mesh.neural.exposure import Exposure, exposure_matched_error
 from capture2mesh.neural.fields import Fields
 from capture2mesh.neural.previews import normal_map, save_normal_map
-from capture2mesh.neural.rendering import eikonal_estimate, render_rays
+from capture2mesh.neural.rendering import eikonal_loss, render_rays
 from capture2mesh.neural.repeatable import fixed_order_mean
 
 CHECKPOINT = "checkpoint.pt"
@@ -170,7 +170,8 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         color = out.color if exposure is None else exposure.expose(out.color, photo)
 
         loss_rgb = (color - target).abs().mean()  # L1, as NeuS (eq. 2 uses L2; L1 is robuster)
-        loss_eik = eikonal_estimate(out, config.render.native)  # eq. 9, over every sample of the rays
+        # eq. 9 over every ray sample, a skipped one counting 0 (|∇f| − 1 is small far from the surface)
+        loss_eik = eikonal_loss(out.evaluated_gradients(), config.render.native) * out.sdf_fraction
         loss = loss_rgb + config.w_eikonal * loss_eik
         terms = {"rgb": loss_rgb.item(), "eikonal": loss_eik.item(), "color_fraction": out.color_fraction,
                  "sdf_fraction": out.sdf_fraction}

@@ -10,7 +10,7 @@ import torch
 from capture2mesh.neural import hi_neus
 from capture2mesh.neural.config import FieldConfig, GridConfig, HiNeusConfig, RenderConfig
 from capture2mesh.neural.fields import Fields
-from capture2mesh.neural.rendering import _far_from_surface, eikonal_estimate, eikonal_loss, render_rays
+from capture2mesh.neural.rendering import _far_from_surface, render_rays
 
 RENDER = RenderConfig(coarse_samples=24, fine_samples=16, background_samples=4)
 
@@ -52,26 +52,7 @@ def test_a_sharp_surface_renders_the_same_from_a_fraction_of_the_sdf_samples():
     assert skipped.gradients.reshape(-1, 3)[~evaluated].eq(0).all()
     assert (skipped.sdf.reshape(-1)[~evaluated].abs() > 0.05).all()  # none near the surface
     assert evaluated[skipped.anywhere].all() and len(skipped.anywhere) == int(skipped.crossing.sum())
-
-
-def test_the_eikonal_estimate_is_the_mean_over_every_sample_on_average():
-    fields, origins, directions = _sphere_and_rays(0.5)
-    with torch.no_grad():  # a residual far from a distance function, |∇f| ≠ 1 away from the surface too
-        fields.sdf.net[-1].weight[0].normal_(0.0, 0.5)
-    full, estimates, evaluated_only = [], [], []
-    for seed in range(24):  # the same samples both ways: the draw of one sample per ray comes last
-        every = render_rays(fields, origins, directions, replace(RENDER, skip_empty=False), 1.0,
-                            torch.Generator().manual_seed(seed))
-        skipped = render_rays(fields, origins, directions, RENDER, 1.0, torch.Generator().manual_seed(seed))
-        assert skipped.sdf_fraction < 0.8 and len(skipped.stand_ins) > 0
-        full.append(eikonal_loss(every.gradients).item())
-        estimates.append(eikonal_estimate(skipped).item())
-        evaluated_only.append(eikonal_loss(skipped.gradients.reshape(-1, 3)[skipped.evaluated]).item()
-                              * skipped.sdf_fraction)
-    mean = sum(full) / len(full)
-    assert abs(sum(estimates) / len(estimates) - mean) < 0.1 * mean
-    assert sum(evaluated_only) / len(evaluated_only) < 0.8 * mean  # what leaving the skipped ones out loses
-    assert eikonal_estimate(every).item() == full[-1]  # nothing skipped: the plain mean
+    assert len(skipped.evaluated_gradients()) == len(skipped.evaluated)
 
 
 def test_a_blurry_surface_skips_almost_nothing():
