@@ -73,7 +73,7 @@ def kernel_backend(device_type: str) -> tuple[str, str | None]:
 
 class TrainStage(Stage):
     name = "train"
-    version = "16"  # 11: held-out PSNR during the run; 12–14: per-photo exposure; 15, 16: far samples skipped
+    version = "17"  # 11: held-out PSNR during the run; 12–14: per-photo exposure; 15–17: far samples skipped
     summary = "Train the SDF and colour fields with Hi-NeuS (no masks)."
     Params = TrainParams
     inputs = ("normalize",)
