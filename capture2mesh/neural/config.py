@@ -88,9 +88,8 @@ class RenderConfig:
               "the surface is sharp that skips most samples.", minimum=0, maximum=1)
     """A skipped sample would add less than this to its pixel."""
     skip_empty: bool = setting(
-        True, "Run the SDF network's gradient pass only on samples the coarse pass finds near a surface, plus one "
-              "sample per ray anywhere along it: once the surface is sharp most samples lie in empty space or "
-              "deep inside, where their rendering weight is negligible.")
+        True, "Run the SDF network's gradient pass only on samples the coarse pass finds near a surface, and one "
+              "per ray anywhere: the others add next to nothing to the picture once the surface is sharp.")
     """How far counts as far: skip_margin, and rendering._far_from_surface."""
     skip_margin: float = 10.0
     """A skipped section's opacity is below e^−skip_margin (4.5e-5) at the current sharpness inv_s."""

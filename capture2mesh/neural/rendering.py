@@ -36,7 +36,7 @@ class RenderOutput:
     the coarse pass's, interpolated and detached, their gradient zero and their weight negligible."""
     anywhere: torch.Tensor | None = None
     """Flat indices of one sample per ray drawn uniformly along it, always evaluated (None: every
-    sample was): losses that need samples anywhere (the eikonal term, L_geo's queries) draw from them."""
+    sample was): a loss that needs samples anywhere along the rays (L_geo's queries) draws from them."""
     sdf_fraction: float = 1.0  # share of the samples the SDF network was evaluated on
 
     def evaluated_gradients(self) -> torch.Tensor:

@@ -170,7 +170,7 @@ def train(capture: Path, resume_dir: Path, config: TrainConfig, device: torch.de
         color = out.color if exposure is None else exposure.expose(out.color, photo)
 
         loss_rgb = (color - target).abs().mean()  # L1, as NeuS (eq. 2 uses L2; L1 is robuster)
-        # eq. 9 over every ray sample, a skipped one counting 0 (|∇f| − 1 is small far from the surface)
+        # eq. 9 over every ray sample, a skipped one counting 0 (docs/decisions.md: skip_empty)
         loss_eik = eikonal_loss(out.evaluated_gradients(), config.render.native) * out.sdf_fraction
         loss = loss_rgb + config.w_eikonal * loss_eik
         terms = {"rgb": loss_rgb.item(), "eikonal": loss_eik.item(), "color_fraction": out.color_fraction,
