@@ -52,7 +52,7 @@ class FramesParams:
 
 class FramesStage(Stage):
     name = "frames"
-    version = "3"  # 3: corrupt images rejected; exposure of the informative pixels; a folder keeps every photo
+    version = "4"  # 3: corrupt images rejected; exposure of the informative pixels; a folder keeps every photo; 4: HEIC
     summary = "Sample sharp, distinct frames from the video or image folder."
     Params = FramesParams
     inputs = (SOURCE,)
@@ -71,8 +71,11 @@ class FramesStage(Stage):
         if source.is_dir():
             paths = capture.list_images(source)
             if not paths:
-                raise InputError(f"The folder {source} holds no images.",
-                                 f"Put JPEG/PNG images in it ({', '.join(sorted(capture.IMAGE_SUFFIXES))}).")
+                others = capture.other_files(source)
+                found = f" it can read (it holds {others})" if others else ""
+                raise InputError(f"The folder {source} holds no images{found}.",
+                                 f"Put JPEG, PNG or HEIC photos in it ({', '.join(sorted(capture.IMAGE_SUFFIXES))}); "
+                                 "export camera RAW files as JPEG first.")
             if len(paths) < params.min_frames:
                 raise InputError(
                     f"The folder {source.name} holds {len(paths)} image{'' if len(paths) == 1 else 's'}; at least "

@@ -9,6 +9,7 @@ previously kept frame (the camera stood still).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
@@ -18,7 +19,9 @@ import numpy as np
 from capture2mesh.errors import InputError
 
 VIDEO_SUFFIXES = {".mp4", ".mov", ".m4v", ".avi", ".mkv", ".webm"}
-IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
+IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".heic", ".heif"}
+HEIF_SUFFIXES = {".heic", ".heif"}
+"""iPhone photos: OpenCV does not decode HEIF; pi-heif (libheif, decoding only) does, through Pillow."""
 
 
 @dataclass
@@ -109,13 +112,42 @@ def list_images(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
 
 
+def other_files(folder: Path) -> str:
+    """The files of `folder` that are not images it reads, as "66 × .cr2, 1 × .txt" ('' if none)."""
+    counts: dict[str, int] = {}
+    for path in folder.iterdir():
+        if path.is_file() and path.suffix.lower() not in IMAGE_SUFFIXES and not path.name.startswith("."):
+            counts[path.suffix.lower() or path.name] = counts.get(path.suffix.lower() or path.name, 0) + 1
+    return ", ".join(f"{n} × {suffix}" for suffix, n in sorted(counts.items(), key=lambda item: -item[1])[:5])
+
+
+@cache
+def _pillow():
+    """Pillow's Image module, able to open HEIF photos."""
+    import pi_heif
+    from PIL import Image
+
+    pi_heif.register_heif_opener()
+    return Image
+
+
+def read_image(path: Path) -> np.ndarray | None:
+    """The photo at `path` as BGR, upright (a JPEG's EXIF orientation, a HEIF's rotation applied),
+    or None when it does not decode whole."""
+    if path.suffix.lower() not in HEIF_SUFFIXES:
+        return cv2.imread(str(path), cv2.IMREAD_COLOR) if decodes_whole(path) else None  # applies EXIF orientation
+    try:
+        with _pillow().open(path) as image:  # libheif refuses a truncated file
+            return cv2.cvtColor(np.asarray(image.convert("RGB")), cv2.COLOR_RGB2BGR)
+    except (OSError, ValueError, SyntaxError):
+        return None
+
+
 def decodes_whole(path: Path) -> bool:
     """Whether the image file decodes to its last row: a truncated JPEG or PNG (a copy cut short)
     decodes in OpenCV with its missing part grey, and only a library warning on stderr tells."""
-    from PIL import Image
-
     try:
-        with Image.open(path) as image:
+        with _pillow().open(path) as image:
             image.draft("RGB", (max(1, image.width // 8), max(1, image.height // 8)))  # JPEG: decode at 1/8, fast
             image.load()
         return True
@@ -131,13 +163,11 @@ their common size; larger differences are refused (one shared camera is assumed)
 def common_size(folder: Path) -> tuple[int, int] | None:
     """(width, height) every image of the folder is cropped to, None when all have one size; an
     InputError when sizes differ by more than SIZE_TOLERANCE. Sizes are read from the headers,
-    upright (EXIF orientation applied, as OpenCV decodes them)."""
-    from PIL import Image
-
+    upright (EXIF orientation applied, as OpenCV decodes them; a HEIF's rotation is applied on opening)."""
     sizes = {}
     for path in list_images(folder):
         try:
-            with Image.open(path) as image:
+            with _pillow().open(path) as image:
                 turned = image.getexif().get(0x0112, 1) in (5, 6, 7, 8)  # EXIF orientation: a quarter turn
                 sizes[path.name] = (image.height, image.width) if turned else (image.width, image.height)
         except (OSError, ValueError, SyntaxError):
@@ -159,7 +189,7 @@ def iter_images(folder: Path, max_side: int, crop_to: tuple[int, int] | None = N
     centre-cropped to `crop_to` (width, height) when given; a corrupt or truncated file comes as a
     candidate marked `corrupt`."""
     for index, path in enumerate(list_images(folder)):
-        image = cv2.imread(str(path), cv2.IMREAD_COLOR) if decodes_whole(path) else None  # applies EXIF orientation
+        image = read_image(path)
         if image is None:
             yield _corrupt(index, path.name)
             continue

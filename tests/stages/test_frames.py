@@ -64,12 +64,14 @@ def test_blurred_and_repeated_frames_are_rejected(tiny_example, tmp_path):
     assert figures["kept"] == 15 - 6
 
 
-@pytest.mark.parametrize("case", ["empty", "text", "black", "one_second", "uniform", "two_images", "mixed_sizes"])
+@pytest.mark.parametrize("case", ["empty", "text", "black", "one_second", "uniform", "two_images", "mixed_sizes",
+                                  "raw_only"])
 def test_bad_input_is_a_clear_error_and_caches_nothing(tiny_example, tmp_path, case):
     images = example_images(tiny_example)
     expected = {"empty": "empty", "text": "Cannot read", "black": "underexposed",
                 "two_images": "holds 2 images; at least 20 are needed", "mixed_sizes": "mixed sizes",
-                "one_second": "only 1.0 s long", "uniform": "blurred or featureless"}[case]
+                "one_second": "only 1.0 s long", "uniform": "blurred or featureless",
+                "raw_only": "holds no images it can read (it holds 3 × .cr2)"}[case]
     if case == "empty":
         source = tmp_path / "empty.mp4"
         source.write_bytes(b"")
@@ -84,6 +86,11 @@ def test_bad_input_is_a_clear_error_and_caches_nothing(tiny_example, tmp_path, c
         source = video_from(tmp_path / "grey.mp4", [np.full_like(images[0], 128)] * 30)
     elif case == "two_images":
         source = folder_from(tmp_path / "two", images[:2])
+    elif case == "raw_only":  # camera RAW files, which are not read
+        source = tmp_path / "raw"
+        source.mkdir()
+        for i in range(3):
+            (source / f"IMG_{i}.CR2").write_bytes(b"II*\x00CR" + bytes(64))
     else:
         source = folder_from(tmp_path / "mixed", [images[0], cv2.resize(images[1], (80, 60)), images[2]])
     result = run_frames(source, tmp_path / "w", *(["frames.min_frames=2"] if case == "mixed_sizes" else []))
@@ -116,6 +123,31 @@ def test_portrait_hevc_with_rotation_flag_comes_out_upright(tiny_example, tmp_pa
     first = cv2.imread(str(folder / "images" / "frame_00000.png"))
     turned = cv2.rotate(source, cv2.ROTATE_90_COUNTERCLOCKWISE)
     assert np.abs(first.astype(float) - turned).mean() < 12  # turned the way the flag says
+
+
+def test_heic_photos_are_read_upright_and_a_truncated_one_is_rejected_as_corrupt(tiny_example, tmp_path):
+    import pillow_heif
+    from PIL import Image
+
+    source = tmp_path / "iphone"
+    source.mkdir()
+    images = example_images(tiny_example)[:6]
+    for i, image in enumerate(images):  # as an iPhone held upright saves them: a quarter turn (irot) to apply
+        heif = pillow_heif.from_pillow(Image.fromarray(image[:, :, ::-1]))
+        exif = Image.Exif()
+        exif[0x0112] = 6  # orientation: turn 90° clockwise to view; written as the HEIF's rotation
+        heif.info["exif"] = exif.tobytes()
+        heif.save(source / f"IMG_{i:04d}.HEIC", quality=95)
+    whole = (source / "IMG_0005.HEIC").read_bytes()
+    (source / "IMG_0005.HEIC").write_bytes(whole[: len(whole) // 2])
+    result = run_frames(source, tmp_path / "w", "frames.min_frames=4")
+    assert result.exit_code == 0, result.output
+    folder = frames_folder(tmp_path / "w")
+    figures = json.loads((folder / "manifest.json").read_text())["figures"]
+    assert figures["kept"] == 5 and figures["corrupt"] == 1 and figures["size"] == [120, 160]
+    for i in range(5):
+        read = cv2.imread(str(folder / "images" / f"IMG_{i:04d}.png")).astype(float)
+        assert np.abs(read - cv2.rotate(images[i], cv2.ROTATE_90_CLOCKWISE)).mean() < 4  # upright, as shot
 
 
 def test_a_truncated_or_unreadable_image_is_rejected_as_corrupt_and_named(tiny_example, tmp_path):
