@@ -8,6 +8,7 @@ previously kept frame (the camera stood still).
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -114,11 +115,9 @@ def list_images(folder: Path) -> list[Path]:
 
 def other_files(folder: Path) -> str:
     """The files of `folder` that are not images it reads, as "66 × .cr2, 1 × .txt" ('' if none)."""
-    counts: dict[str, int] = {}
-    for path in folder.iterdir():
-        if path.is_file() and path.suffix.lower() not in IMAGE_SUFFIXES and not path.name.startswith("."):
-            counts[path.suffix.lower() or path.name] = counts.get(path.suffix.lower() or path.name, 0) + 1
-    return ", ".join(f"{n} × {suffix}" for suffix, n in sorted(counts.items(), key=lambda item: -item[1])[:5])
+    counts = Counter(path.suffix.lower() or path.name for path in folder.iterdir()
+                     if path.is_file() and path.suffix.lower() not in IMAGE_SUFFIXES and not path.name.startswith("."))
+    return ", ".join(f"{n} × {suffix}" for suffix, n in counts.most_common(5))
 
 
 @cache
