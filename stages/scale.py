@@ -17,7 +17,7 @@ class ScaleParams:
 
 class ScaleStage(Stage):
     name = "scale"
-    version = "1"
+    version = "2"  # 2: corners found in linear light
     summary = "Find a printed ArUco/AprilTag marker in ≥ 3 posed frames, triangulate it: metres per unit."
     Params = ScaleParams
     inputs = ("normalize",)

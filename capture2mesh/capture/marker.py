@@ -51,6 +51,13 @@ class MarkerFit:
                 "square_error_percent": round(100 * self.square_error, 2)}
 
 
+_LINEAR = np.round(255 * np.where(np.arange(256) / 255 <= 0.04045, np.arange(256) / 255 / 12.92,
+                                   ((np.arange(256) / 255 + 0.055) / 1.055) ** 2.4)).astype(np.uint8)
+"""sRGB level → linear-light level. Corners are found in linear light: in the sRGB-encoded image a
+blurred edge's steepest gradient lies on its dark side, so the black square's corners came out
+inside it (its side 2.1 % short on the 320×240 marker example, 0.55 % in linear light)."""
+
+
 def _detectors() -> dict[str, cv2.aruco.ArucoDetector]:
     parameters = cv2.aruco.DetectorParameters()
     parameters.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_APRILTAG  # the least biased here (decisions.md)
@@ -66,6 +73,7 @@ def detect(images: list[Path]) -> list[Sighting]:
         grey = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if grey is None:
             continue
+        grey = cv2.LUT(grey, _LINEAR)
         for pattern, detector in detectors.items():
             corners, ids, _ = detector.detectMarkers(grey)
             for marker_corners, marker_id in zip(corners, [] if ids is None else ids.ravel()):
