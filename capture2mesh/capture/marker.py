@@ -51,8 +51,8 @@ class MarkerFit:
                 "square_error_percent": round(100 * self.square_error, 2)}
 
 
-_LINEAR = np.round(255 * np.where(np.arange(256) / 255 <= 0.04045, np.arange(256) / 255 / 12.92,
-                                   ((np.arange(256) / 255 + 0.055) / 1.055) ** 2.4)).astype(np.uint8)
+_SRGB = np.arange(256) / 255
+_LINEAR = np.round(255 * np.where(_SRGB <= 0.04045, _SRGB / 12.92, ((_SRGB + 0.055) / 1.055) ** 2.4)).astype(np.uint8)
 """sRGB level → linear-light level. Corners are found in linear light: in the sRGB-encoded image a
 blurred edge's steepest gradient lies on its dark side, so the black square's corners came out
 inside it (its side 2.1 % short on the 320×240 marker example, 0.55 % in linear light)."""
