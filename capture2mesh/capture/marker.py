@@ -54,8 +54,8 @@ class MarkerFit:
 _SRGB = np.arange(256) / 255
 _LINEAR = np.round(255 * np.where(_SRGB <= 0.04045, _SRGB / 12.92, ((_SRGB + 0.055) / 1.055) ** 2.4)).astype(np.uint8)
 """sRGB level → linear-light level. Corners are found in linear light: in the sRGB-encoded image a
-blurred edge's steepest gradient lies on its dark side, so the black square's corners came out
-inside it (its side 2.1 % short on the 320×240 marker example, 0.55 % in linear light)."""
+blurred edge's steepest gradient lies on its dark side, inside the black square, which shortens the
+triangulated side (docs/decisions.md)."""
 
 
 def _detectors() -> dict[str, cv2.aruco.ArucoDetector]:
