@@ -1,5 +1,6 @@
-"""How true the marker's triangulated side is, per corner refinement of OpenCV's detector, on the example
-rendered with a 0.37 m aruco5x5 marker at two resolutions and ground-truth poses.
+"""How true the marker's triangulated side is, per corner refinement of OpenCV's detector, with the
+corners found in the sRGB-encoded frames or in linear light (as capture/marker.py finds them), on the
+example rendered with a 0.37 m aruco5x5 marker at two resolutions and ground-truth poses.
 
     python benchmarks/marker.py
 
@@ -29,14 +30,15 @@ METHODS = {"none": cv2.aruco.CORNER_REFINE_NONE, "subpix": cv2.aruco.CORNER_REFI
            "contour": cv2.aruco.CORNER_REFINE_CONTOUR, "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG}
 
 
-def side_error(capture: Path, method: int) -> tuple[float, float, int]:
+def side_error(capture: Path, method: int, linear: bool) -> tuple[float, float, int]:
     transforms = json.loads((capture / "transforms.json").read_text())
     parameters = cv2.aruco.DetectorParameters()
     parameters.cornerRefinementMethod = method
     detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(marker.PATTERNS["aruco5x5"]), parameters)
     sighting = marker.Sighting("aruco5x5", 11)
     for index, frame in enumerate(transforms["frames"]):
-        corners, ids, _ = detector.detectMarkers(cv2.imread(str(capture / frame["file_path"]), cv2.IMREAD_GRAYSCALE))
+        grey = cv2.imread(str(capture / frame["file_path"]), cv2.IMREAD_GRAYSCALE)
+        corners, ids, _ = detector.detectMarkers(cv2.LUT(grey, marker.SRGB_TO_LINEAR) if linear else grey)
         for found, marker_id in zip(corners, [] if ids is None else ids.ravel()):
             if marker_id == 11:
                 sighting.corners[index] = found.reshape(4, 2).astype(float)
@@ -52,13 +54,15 @@ def main() -> None:
             render_example(capture, ExampleSpec(frames=30, width=width, height=height, marker_size=SIDE,
                                                 marker_pattern="aruco5x5", marker_id=11))
             for name, method in METHODS.items():
-                error, residual, frames = side_error(capture, method)
-                rows.append(f"| {width}×{height} | {name} | {error:+.2f} % | {residual:.3f} px | {frames} |")
+                for linear in (False, True):
+                    error, residual, frames = side_error(capture, method, linear)
+                    rows.append(f"| {width}×{height} | {name} | {'linear' if linear else 'sRGB'} | {error:+.2f} % | "
+                                f"{residual:.3f} px | {frames} |")
     date = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     lines = [f"# Marker side from triangulated corners, per corner refinement, {date}", "",
              f"- machine: {machine()}", f"- commit: {commit}", f"- command: `python {' '.join(sys.argv)}`",
              f"- the example, 30 frames, supersample 2, a {SIDE} m aruco5x5 marker, ground-truth poses", "",
-             "| frames | refinement | side error | residual | views |", "|---|---|---|---|---|", *rows]
+             "| frames | refinement | levels | side error | residual | views |", "|---|---|---|---|---|---|", *rows]
     path = RESULTS / f"{time.strftime('%Y-%m-%d')}-{socket.gethostname()}-marker-{commit}.md"
     path.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

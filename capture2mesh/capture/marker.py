@@ -52,7 +52,8 @@ class MarkerFit:
 
 
 _SRGB = np.arange(256) / 255
-_LINEAR = np.round(255 * np.where(_SRGB <= 0.04045, _SRGB / 12.92, ((_SRGB + 0.055) / 1.055) ** 2.4)).astype(np.uint8)
+SRGB_TO_LINEAR = np.round(255 * np.where(_SRGB <= 0.04045, _SRGB / 12.92,
+                                         ((_SRGB + 0.055) / 1.055) ** 2.4)).astype(np.uint8)
 """sRGB level → linear-light level. Corners are found in linear light: in the sRGB-encoded image a
 blurred edge's steepest gradient lies on its dark side, inside the black square, which shortens the
 triangulated side (docs/decisions.md)."""
@@ -73,7 +74,7 @@ def detect(images: list[Path]) -> list[Sighting]:
         grey = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if grey is None:
             continue
-        grey = cv2.LUT(grey, _LINEAR)
+        grey = cv2.LUT(grey, SRGB_TO_LINEAR)
         for pattern, detector in detectors.items():
             corners, ids, _ = detector.detectMarkers(grey)
             for marker_corners, marker_id in zip(corners, [] if ids is None else ids.ravel()):
