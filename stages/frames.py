@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 from capture2mesh.capture import frames as capture
-from capture2mesh.capture import importers
+from capture2mesh.capture import hdr, importers
 from capture2mesh.engine import SOURCE, Stage, StageContext, runtime, setting
 from capture2mesh.engine.report import Section, image_file
 from capture2mesh.errors import InputError
@@ -52,7 +52,8 @@ class FramesParams:
 
 class FramesStage(Stage):
     name = "frames"
-    version = "4"  # 3: corrupt images rejected; exposure of the informative pixels; a folder keeps every photo; 4: HEIC
+    version = "5"  # 3: corrupt images rejected; exposure of the informative pixels; a folder keeps every photo;
+    # 4: HEIC; 5: HDR video mapped to sRGB
     summary = "Sample sharp, distinct frames from the video or image folder."
     Params = FramesParams
     inputs = (SOURCE,)
@@ -66,6 +67,7 @@ class FramesStage(Stage):
             cv2.setNumThreads(params.threads)
         ctx.output_dir("masks")  # filled only by captures that ship masks
         kind = importers.source_kind(source)
+        colour = None
         if kind in ("transforms", "neus"):
             return self._import_posed(ctx, params, importers.read_posed(source))
         if source.is_dir():
@@ -96,7 +98,11 @@ class FramesStage(Stage):
                     "Film a slow, full orbit around the object (10–30 s).")
             if total <= 0:
                 total = sum(1 for _ in capture.iter_video(source, 64))
-            stream, target, crop_to = capture.iter_video(source, params.max_side), params.target_frames, None
+            colour = hdr.probe(source)
+            if colour.transfer:
+                ctx.log.info("%s is HDR video (%s, %s): its frames are mapped to sRGB", source.name, colour.transfer,
+                             colour.description)
+            stream, target, crop_to = capture.iter_video(source, params.max_side, colour), params.target_frames, None
         with ctx.progress("scoring frames", total) as bar:
             selection = capture.select_frames(
                 stream, total, target, params.blur_ratio, params.duplicate_threshold,
@@ -142,6 +148,8 @@ class FramesStage(Stage):
             "sharpness": {"min": float(sharp.min()), "median": float(np.median(sharp)),
                           "max": float(sharp.max())},
             "cropped_to": list(crop_to) if crop_to else None,
+            **({"hdr": f"{colour.transfer} ({colour.description}), mapped to sRGB"} if colour and colour.transfer
+               else {}),
         }
 
     def _import_posed(self, ctx: StageContext, params: FramesParams,

@@ -53,3 +53,46 @@ def one_sided_floor(height: float, size: float) -> trimesh.Trimesh:
     floor.apply_translation([0, 0, height - 0.005])
     floor.update_faces(floor.face_normals[:, 2] > 0.9)  # one-sided, as a reconstruction's floor
     return floor
+
+
+BT709_TO_BT2020 = np.array([[0.6274, 0.3293, 0.0433], [0.0691, 0.9195, 0.0114], [0.0164, 0.0880, 0.8956]])
+"""Linear RGB, BT.709 primaries to BT.2020's (ITU-R BT.2087)."""
+
+
+def hdr_signal(images_bgr: np.ndarray, transfer: str) -> np.ndarray:
+    """sRGB frames (… × 3, BGR uint8) as a phone's HDR signal, R'G'B' in [0, 1] with BT.2020 primaries,
+    by BT.2408's SDR-to-HDR mapping: SDR white at HLG's 75 % or PQ's 203 cd/m². Written from the
+    standards' forward formulas (OETF, inverse EOTF), independently of capture/hdr.py's inverses."""
+    srgb = images_bgr[..., ::-1] / 255.0
+    light = np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4) @ BT709_TO_BT2020.T
+    if transfer == "HLG":  # BT.2100 OETF; 75 % signal is scene light 0.26496
+        a, b, c = 0.17883277, 0.28466892, 0.55991073
+        scene = light * 0.26496256
+        return np.where(scene <= 1 / 12, np.sqrt(3 * scene), a * np.log(np.maximum(12 * scene - b, 1e-12)) + c)
+    m1, m2, c1, c2, c3 = 2610 / 16384, 2523 / 32, 3424 / 4096, 2413 / 128, 2392 / 128  # ST 2084, inverse EOTF
+    y = (light * 203 / 10000) ** m1
+    return ((c1 + c2 * y) / (1 + c3 * y)) ** m2
+
+
+def hdr_video_from(path: Path, images_bgr: list[np.ndarray], transfer: str, fps: int = 10) -> Path:
+    """An HEVC video at 10 bits as a phone films HDR: BT.2020 Y'CbCr, limited range, tagged HLG or PQ."""
+    import subprocess
+
+    import imageio_ffmpeg
+
+    height, width = images_bgr[0].shape[:2]
+    trc = {"HLG": "arib-std-b67", "PQ": "smpte2084"}[transfer]
+    command = [imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-v", "error", "-f", "rawvideo", "-pix_fmt", "yuv444p10le",
+               "-s", f"{width}x{height}", "-r", str(fps), "-i", "-", "-pix_fmt", "yuv420p10le", "-c:v", "libx265",
+               "-x265-params", f"log-level=error:crf=14:colorprim=bt2020:transfer={trc}:colormatrix=bt2020nc",
+               "-color_primaries", "bt2020", "-color_trc", trc, "-colorspace", "bt2020nc", "-tag:v", "hvc1",
+               str(path)]
+    kr, kb = 0.2627, 0.0593  # BT.2020's luma weights
+    planes = []
+    for image in images_bgr:
+        signal = hdr_signal(image, transfer)
+        luma = kr * signal[..., 0] + (1 - kr - kb) * signal[..., 1] + kb * signal[..., 2]
+        cb, cr = (signal[..., 2] - luma) / (2 * (1 - kb)), (signal[..., 0] - luma) / (2 * (1 - kr))
+        planes.append(np.stack([64 + 876 * luma, 512 + 896 * cb, 512 + 896 * cr]).round().clip(0, 1023))
+    subprocess.run(command, input=np.stack(planes).astype("<u2").tobytes(), check=True)
+    return path

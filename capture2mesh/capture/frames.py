@@ -17,6 +17,7 @@ from typing import Callable, Iterable, Iterator
 import cv2
 import numpy as np
 
+from capture2mesh.capture import hdr
 from capture2mesh.errors import InputError
 
 VIDEO_SUFFIXES = {".mp4", ".mov", ".m4v", ".avi", ".mkv", ".webm"}
@@ -85,8 +86,9 @@ def video_length(path: Path) -> tuple[int, float]:
         capture.release()
 
 
-def iter_video(path: Path, max_side: int) -> Iterator[Candidate]:
-    """Decoded frames of a video, upright (OpenCV applies the rotation metadata phones write)."""
+def iter_video(path: Path, max_side: int, colour: hdr.VideoColour | None = None) -> Iterator[Candidate]:
+    """Decoded frames of a video, upright (OpenCV applies the rotation metadata phones write). An
+    HDR video (`colour`, from `hdr.probe`) is decoded by FFmpeg and mapped to sRGB (capture/hdr.py)."""
     capture = cv2.VideoCapture(str(path))
     if not capture.isOpened():
         raise InputError(
@@ -96,10 +98,13 @@ def iter_video(path: Path, max_side: int) -> Iterator[Candidate]:
     capture.set(cv2.CAP_PROP_ORIENTATION_AUTO, 1)
     index = 0
     try:
-        while True:
-            ok, frame = capture.read()
-            if not ok:
-                break
+        ok, frame = capture.read()
+        if ok and colour is not None and colour.transfer and hdr.ffmpeg():
+            capture.release()
+            frames: Iterator[np.ndarray] = hdr.iter_frames(path, colour, frame.shape[:2], max_side)
+        else:
+            frames = _opencv_frames(capture, frame if ok else None)
+        for frame in frames:
             yield _score(f"frame_{index:05d}", index, frame, max_side)
             index += 1
     finally:
@@ -107,6 +112,15 @@ def iter_video(path: Path, max_side: int) -> Iterator[Candidate]:
     if index == 0:
         raise InputError(f"{path.name} contains no decodable video frames.",
                          "Check that the file is a complete video (re-export or re-copy it).")
+
+
+def _opencv_frames(capture: cv2.VideoCapture, first: np.ndarray | None) -> Iterator[np.ndarray]:
+    """`first`, then the rest of the frames OpenCV decodes."""
+    frame = first
+    while frame is not None:
+        yield frame
+        ok, frame = capture.read()
+        frame = frame if ok else None
 
 
 def list_images(folder: Path) -> list[Path]:

@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 
 from capture2mesh.cli import app
 from tests.conftest import requires_shared
-from tests.helpers import example_images, folder_from, video_from
+from tests.helpers import example_images, folder_from, hdr_video_from, video_from
 
 runner = CliRunner()
 
@@ -222,3 +222,23 @@ def test_a_real_phone_video_gives_its_frames(tmp_path):
     figures = _frames_figures(tmp_path / "w")
     assert figures["source_kind"] == "video" and figures["kept"] >= 45
     assert figures["size"][0] > figures["size"][1]  # landscape, as filmed
+
+
+def test_an_hlg_phone_video_is_mapped_to_the_srgb_colours_it_was_filmed_in(tiny_example, tmp_path):
+    """An iPhone films HDR (HEVC, 10 bits, HLG): OpenCV alone reads it dark and dull."""
+    images = example_images(tiny_example)
+    video = hdr_video_from(tmp_path / "iphone.mov", images, "HLG", fps=5)
+    result = run_frames(video, tmp_path / "w", "frames.target_frames=8", "frames.min_frames=4")
+    assert result.exit_code == 0, result.output
+    folder = frames_folder(tmp_path / "w")
+
+    def colour_error(image, source):  # blurred: the codec's noise averages out, a shift of colour stays
+        return np.abs(cv2.GaussianBlur(image.astype(np.float32), (0, 0), 3)
+                      - cv2.GaussianBlur(source.astype(np.float32), (0, 0), 3)).mean()
+
+    frames = json.loads((folder / "frames.json").read_text())["frames"]
+    errors = [colour_error(cv2.imread(str(folder / frame["file"])), images[frame["source_index"]]) for frame in frames]
+    as_sdr = colour_error(cv2.VideoCapture(str(video)).read()[1], images[0])  # levels off (0–255)
+    assert max(errors) < 2.5 and as_sdr > 2 * max(errors), (errors, as_sdr)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["figures"]["hdr"].startswith("HLG")
