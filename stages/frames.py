@@ -53,7 +53,7 @@ class FramesParams:
 class FramesStage(Stage):
     name = "frames"
     version = "5"  # 3: corrupt images rejected; exposure of the informative pixels; a folder keeps every photo;
-    # 4: HEIC; 5: HDR video mapped to sRGB
+    # 4: HEIC; 5: HDR video mapped to sRGB, photos held the other way turned to the rest
     summary = "Sample sharp, distinct frames from the video or image folder."
     Params = FramesParams
     inputs = (SOURCE,)
@@ -83,10 +83,14 @@ class FramesStage(Stage):
                     f"The folder {source.name} holds {len(paths)} image{'' if len(paths) == 1 else 's'}; at least "
                     f"{params.min_frames} are needed to reconstruct an object.",
                     "Add photos all round the object (every 10–20°, and a higher ring), or film a video orbit.")
-            crop_to = capture.common_size(source)
+            layout = capture.folder_layout(source)
+            if layout.turned:
+                ctx.log.info("%d photos held the other way than the rest are turned a quarter to match: %s",
+                             len(layout.turned), ", ".join(sorted(layout.turned)[:10]))
+            crop_to = layout.crop_to
             if crop_to is not None:
                 ctx.warn(f"the images differ slightly in size: all are centre-cropped to {crop_to[0]}×{crop_to[1]}")
-            total, stream = len(paths), capture.iter_images(source, params.max_side, crop_to)
+            total, stream = len(paths), capture.iter_images(source, params.max_side, layout)
             target = total  # an image folder: every usable photo is kept
         else:
             if source.stat().st_size == 0:
@@ -130,8 +134,8 @@ class FramesStage(Stage):
         height, width = kept[0].image.shape[:2]
         record = {
             "source_kind": kind,
-            "frames": [{"file": f"images/{c.stem}.png", "source_index": c.index,
-                        "sharpness": round(c.sharpness, 2)} for c in kept],
+            "frames": [{"file": f"images/{c.stem}.png", "source_index": c.index, "sharpness": round(c.sharpness, 2),
+                        **({"turned": 1} if c.turned else {})} for c in kept],
             "width": width,
             "height": height,
             "rejected": [{"file": name, "reason": "corrupt"} for name in selection.corrupt_files],
@@ -148,6 +152,7 @@ class FramesStage(Stage):
             "sharpness": {"min": float(sharp.min()), "median": float(np.median(sharp)),
                           "max": float(sharp.max())},
             "cropped_to": list(crop_to) if crop_to else None,
+            "turned": sum(c.turned for c in kept),
             **({"hdr": f"{colour.transfer} ({colour.description}), mapped to sRGB"} if colour and colour.transfer
                else {}),
         }

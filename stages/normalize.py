@@ -12,7 +12,7 @@ import numpy as np
 
 from capture2mesh.cameras import OPENCV_TO_OPENGL
 from capture2mesh.capture.coverage import camera_coverage, plot_coverage
-from capture2mesh.capture.normalize import given_normalization, normalize_scene
+from capture2mesh.capture.normalize import given_normalization, normalize_scene, photo_ups
 from capture2mesh.capture.plots import plot_cameras
 from capture2mesh.engine import Stage, StageContext, setting
 from capture2mesh.engine.report import Section, image_file
@@ -33,8 +33,9 @@ class NormalizeParams:
 class NormalizeStage(Stage):
     name = "normalize"
     # 6: camera coverage; 7: no support with points or cameras under it; 8: upright up; 9: no size; 10: shared K on top;
-    # 11: the object sized without scattered points; 12: only where they inflate it by over a fifth; 13: view spacing
-    version = "13"
+    # 11: the object sized without scattered points; 12: only where they inflate it by over a fifth; 13: view spacing;
+    # 14: the up of a photo turned a quarter
+    version = "14"
     summary = "Centre, orient (z up) and scale the capture so the object fills the unit sphere."
     Params = NormalizeParams
     inputs = ("poses",)
@@ -51,7 +52,7 @@ class NormalizeStage(Stage):
         rotations, translations = cam_from_world[:, :, :3], cam_from_world[:, :, 3]
         centres = -np.einsum("nji,nj->ni", rotations, translations)  # c = −Rᵀ t
         viewing = rotations[:, 2, :]  # camera +z (forward) in world coordinates
-        camera_up = -rotations[:, 1, :]  # camera −y (OpenCV y points down)
+        camera_up = photo_ups(rotations, np.array([bool(frame.get("turned")) for frame in poses["frames"]]))
         given = poses.get("unit_from_world")
         if given is not None and params.use_given_sphere:
             norm = given_normalization(np.asarray(given))

@@ -44,7 +44,7 @@ class PosesParams:
 
 class PosesStage(Stage):
     name = "poses"
-    version = "5"  # 5: the model in sparse/0/
+    version = "6"  # 5: the model in sparse/0/; 6: frames turned a quarter say so
     summary = "Estimate camera poses with COLMAP; keep the largest model; undistort."
     Params = PosesParams
     inputs = ("frames",)
@@ -87,12 +87,14 @@ class PosesStage(Stage):
         sparse = ctx.output_dir("sparse/0")  # COLMAP's layout: 3DGS and nerfstudio read it
         undistorted.write_binary(sparse)
         camera = next(iter(undistorted.cameras.values()))
+        turned = {entry["file"]: entry["turned"] for entry in frames["frames"] if entry.get("turned")}
         poses = {
             "camera": {"model": camera.model_name, "width": camera.width, "height": camera.height,
                        "K": camera.calibration_matrix().tolist()},
             "frames": [
                 {"file": f"images/{image.name}", "K": camera.calibration_matrix().tolist(),
-                 "cam_from_world": image.cam_from_world().matrix().tolist()}
+                 "cam_from_world": image.cam_from_world().matrix().tolist(),
+                 **({"turned": turned[f"images/{image.name}"]} if f"images/{image.name}" in turned else {})}
                 for image in sorted(undistorted.images.values(), key=lambda im: im.name)
             ],
             "unregistered": result.unregistered,

@@ -96,3 +96,24 @@ def hdr_video_from(path: Path, images_bgr: list[np.ndarray], transfer: str, fps:
         planes.append(np.stack([64 + 876 * luma, 512 + 896 * cb, 512 + 896 * cr]).round().clip(0, 1023))
     subprocess.run(command, input=np.stack(planes).astype("<u2").tobytes(), check=True)
     return path
+
+
+def example_photos_some_upright(folder: Path, spec, upright: set[int]) -> np.ndarray:
+    """Photos of the example's scene into `folder`, those in `upright` taken with the phone held
+    upright: the camera rolled a quarter, the photo stored as a phone shows it (upright, height and
+    width swapped). Returns the cameras (camera-to-world, OpenCV axes; the world's up is +z)."""
+    from capture2mesh.synthetic.render import Renderer, intrinsics, orbit_cameras, to_srgb8
+    from capture2mesh.synthetic.scene import build_scene, procedural_object_mesh
+
+    rng = np.random.default_rng(spec.seed)  # drawn in render_example's order: the same scene and orbit
+    mesh = procedural_object_mesh()
+    renderer = Renderer(build_scene(rng, mesh, None))
+    cameras = orbit_cameras(spec, 0.55 * float(mesh.bounds[1][2]), rng)
+    focal = intrinsics(spec)[0, 0]
+    folder.mkdir(parents=True, exist_ok=True)
+    for i, camera in enumerate(cameras):
+        width, height = (spec.height, spec.width) if i in upright else (spec.width, spec.height)
+        K = np.array([[focal, 0, width / 2], [0, focal, height / 2], [0, 0, 1.0]])
+        colour, _ = renderer.render(camera, K, width, height, spec.supersample)
+        cv2.imwrite(str(folder / f"photo_{i:03d}.png"), to_srgb8(colour)[:, :, ::-1])
+    return cameras

@@ -7,6 +7,7 @@ import re
 import subprocess
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pycolmap
 import pytest
@@ -180,6 +181,31 @@ def test_real_phone_photos_are_posed(tmp_path, kind):
     points = points[np.linalg.norm(points, axis=1) < 1]
     if ground is not None:
         assert (points[:, 2] < ground - 0.03).mean() < 0.05
+
+
+@pytest.mark.slow
+def test_photos_held_upright_among_landscape_ones_are_all_posed_and_keep_the_scene_upright(tmp_path):
+    from capture2mesh.cameras import OPENCV_TO_OPENGL
+    from capture2mesh.capture.frames import TURN
+    from capture2mesh.synthetic.render import ExampleSpec
+    from tests.helpers import example_photos_some_upright
+
+    assert TURN == cv2.ROTATE_90_CLOCKWISE  # the quarter below
+    upright = {2, 7, 13, 19, 26}
+    truth = example_photos_some_upright(tmp_path / "photos", ExampleSpec(frames=30), upright)
+    result = runner.invoke(app, ["run", str(tmp_path / "photos"), "--work", str(tmp_path / "w"), "--until",
+                                 "normalize"])
+    assert result.exit_code == 0, result.output
+    poses = json.loads(next((tmp_path / "w" / "poses").glob("*/poses.json")).read_text())
+    assert len(poses["frames"]) == 30 and {int(f["file"][-7:-4]) for f in poses["frames"] if f.get("turned")} == upright
+    quarter = np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]])  # camera axes before the turn → after it
+    transforms = json.loads(next((tmp_path / "w" / "normalize").glob("*/transforms.json")).read_text())
+    for frame in transforms["frames"]:
+        index = int(frame["file_path"][-7:-4])
+        found = (np.asarray(frame["transform_matrix"]) @ OPENCV_TO_OPENGL)[:3, :3].T @ [0, 0, 1.0]  # camera axes
+        true = truth[index][:3, :3].T @ [0, 0, 1.0]
+        true = quarter @ true if index in upright else true
+        assert np.degrees(np.arccos(np.clip(found @ true, -1, 1))) < 3.0, index
 
 
 def test_a_posed_capture_with_masks_reports_noise_without_using_the_masks(tiny_example, tmp_path):

@@ -36,6 +36,7 @@ class Candidate:
     clipped: float  # fraction of blown-out pixels (grey ≥ 253)
     thumbnail: np.ndarray
     corrupt: bool = False  # the file is truncated or cannot be decoded: never kept
+    turned: bool = False  # turned a quarter clockwise to the orientation of the capture's other photos
 
 
 def _corrupt(index: int, file_name: str) -> Candidate:
@@ -173,10 +174,25 @@ SIZE_TOLERANCE = 0.05
 their common size; larger differences are refused (one shared camera is assumed)."""
 
 
-def common_size(folder: Path) -> tuple[int, int] | None:
-    """(width, height) every image of the folder is cropped to, None when all have one size; an
-    InputError when sizes differ by more than SIZE_TOLERANCE. Sizes are read from the headers,
-    upright (EXIF orientation applied, as OpenCV decodes them; a HEIF's rotation is applied on opening)."""
+TURN = cv2.ROTATE_90_CLOCKWISE
+"""How a photo held the other way than the rest is turned (capture/normalize.py: photo_ups knows it)."""
+
+
+@dataclass(frozen=True)
+class FolderLayout:
+    """How a folder's photos are made one camera's: the names turned a quarter clockwise (taken in
+    the other orientation than most) and the size all are centre-cropped to (None: they share one)."""
+
+    turned: frozenset[str] = frozenset()
+    crop_to: tuple[int, int] | None = None  # (width, height)
+
+
+def folder_layout(folder: Path) -> FolderLayout:
+    """The folder's `FolderLayout`, from the images' headers, upright (EXIF orientation applied, as
+    OpenCV decodes them; a HEIF's rotation is applied on opening). A photo held the other way than
+    most (portrait among landscape) is turned a quarter: a quarter turn about the image centre is a
+    roll of the camera about its axis, so one camera model still holds for all and the pose takes
+    the roll. An InputError when sizes differ by more than SIZE_TOLERANCE."""
     sizes = {}
     for path in list_images(folder):
         try:
@@ -185,31 +201,43 @@ def common_size(folder: Path) -> tuple[int, int] | None:
                 sizes[path.name] = (image.height, image.width) if turned else (image.width, image.height)
         except (OSError, ValueError, SyntaxError):
             continue  # corrupt: left out later, with its reason
+    portrait = {name for name, (width, height) in sizes.items() if height > width}
+    landscape = {name for name, (width, height) in sizes.items() if width > height}
+    turn = frozenset(portrait if len(portrait) < len(landscape) else landscape if len(portrait) > len(landscape)
+                     else ())  # as many of each: left as they are, refused below when they differ
+    sizes = {name: (size[::-1] if name in turn else size) for name, size in sizes.items()}
     if len(set(sizes.values())) <= 1:
-        return None
+        return FolderLayout(turn)
     widths, heights = zip(*sizes.values())
     if max(widths) > min(widths) * (1 + SIZE_TOLERANCE) or max(heights) > min(heights) * (1 + SIZE_TOLERANCE):
-        first, (name, size) = next(iter(sizes.items())), max(sizes.items(), key=lambda item: item[1][0] * item[1][1])
+        first = next(iter(sizes.items()))
+        name, size = next((name, size) for name, size in sizes.items() if size != first[1])
         raise InputError(
-            f"Images of mixed sizes: {name} is {size[0]}×{size[1]}, {first[0]} is {first[1][0]}×{first[1][1]}.",
+            f"Images of mixed sizes: {name} is {size[0]}×{size[1]}, {first[0]} is {first[1][0]}×{first[1][1]}"
+            f"{' (turned to the orientation of most)' if turn else ''}.",
             "Use images from one camera at one resolution (one shared camera is assumed).",
         )
-    return min(widths), min(heights)
+    return FolderLayout(turn, (min(widths), min(heights)))
 
 
-def iter_images(folder: Path, max_side: int, crop_to: tuple[int, int] | None = None) -> Iterator[Candidate]:
+def iter_images(folder: Path, max_side: int, layout: FolderLayout = FolderLayout()) -> Iterator[Candidate]:
     """Images of a folder in name order, EXIF orientation applied, original stems kept, each
-    centre-cropped to `crop_to` (width, height) when given; a corrupt or truncated file comes as a
-    candidate marked `corrupt`."""
+    turned and centre-cropped as `layout` says; a corrupt or truncated file comes as a candidate
+    marked `corrupt`."""
     for index, path in enumerate(list_images(folder)):
         image = read_image(path)
         if image is None:
             yield _corrupt(index, path.name)
             continue
-        if crop_to is not None:
-            top, left = (image.shape[0] - crop_to[1]) // 2, (image.shape[1] - crop_to[0]) // 2
-            image = image[top:top + crop_to[1], left:left + crop_to[0]]
-        yield _score(path.stem, index, image, max_side)
+        if path.name in layout.turned:
+            image = cv2.rotate(image, TURN)
+        if layout.crop_to is not None:
+            width, height = layout.crop_to
+            top, left = (image.shape[0] - height) // 2, (image.shape[1] - width) // 2
+            image = image[top:top + height, left:left + width]
+        candidate = _score(path.stem, index, image, max_side)
+        candidate.turned = path.name in layout.turned
+        yield candidate
 
 
 @dataclass

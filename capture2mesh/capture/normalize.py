@@ -61,6 +61,13 @@ def closest_point_to_axes(centres: np.ndarray, directions: np.ndarray) -> np.nda
     return np.linalg.lstsq(lhs, rhs, rcond=None)[0]
 
 
+def photo_ups(rotations: np.ndarray, turned: np.ndarray) -> np.ndarray:
+    """Each photo's up in world coordinates (rotations: cam_from_world, N × 3 × 3): camera −y
+    (OpenCV's y points down), or camera +x for a photo turned a quarter clockwise before posing
+    (`turned`, N bools): its top edge became its right."""
+    return np.where(turned[:, None], rotations[:, 0, :], -rotations[:, 1, :])
+
+
 def orbit_up(centres: np.ndarray, camera_ups: np.ndarray, camera_rights: np.ndarray | None = None) -> np.ndarray:
     """Normal of the camera centres' plane, signed by the mean camera up. Where that plane is
     ill-defined (a straight pass, a short arc), the upright-camera up: a phone is held without roll,

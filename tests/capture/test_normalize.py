@@ -184,3 +184,29 @@ def test_a_short_arc_looking_down_gets_gravity_from_the_level_camera_rights():
     assert np.degrees(np.arccos(orbit_up(centres, camera_up) @ [0, 0, 1])) > 30  # the pitched mean up
     up = orbit_up(centres, camera_up, right)
     assert np.degrees(np.arccos(np.clip(up @ [0, 0, 1], -1, 1))) < 1.0
+
+
+def test_the_up_of_a_photo_turned_a_quarter_clockwise_is_its_top_edge():
+    """A photo turned as `frames.iter_images` turns it is posed as a rolled camera; `photo_ups` gives
+    back the up of the photo as it was taken."""
+    import cv2
+
+    from capture2mesh.capture.frames import TURN
+
+    width, height, focal = 40, 30, 30.0
+    tilt = np.radians(20)  # an upright camera looking along +y, tilted down by 20°; world up = +z
+    right, forward = np.array([1.0, 0, 0]), np.array([0, np.cos(tilt), -np.sin(tilt)])
+    down = np.cross(forward, right)
+    upright = np.stack([right, down, forward])  # cam_from_world rows: the camera's axes in the world
+    point = np.array([0.3, 2.0, 0.1])
+    u, v, w = np.array([[focal, 0, (width - 1) / 2], [0, focal, (height - 1) / 2], [0, 0, 1]]) @ upright @ point
+    photo = np.zeros((height, width), np.uint8)
+    photo[int(round(v / w)), int(round(u / w))] = 255
+    turned_photo = cv2.rotate(photo, TURN)
+    quarter = np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]])  # camera coordinates before the turn → after it
+    rolled = quarter @ upright  # the pose SfM finds for the turned photo (same focal and centre)
+    turned_K = np.array([[focal, 0, (height - 1) / 2], [0, focal, (width - 1) / 2], [0, 0, 1]])
+    u2, v2, w2 = turned_K @ rolled @ point
+    assert turned_photo[int(round(v2 / w2)), int(round(u2 / w2))] == 255  # that pose sees the point where cv2 put it
+    ups = normalize.photo_ups(np.stack([upright, rolled]), np.array([False, True]))
+    assert np.allclose(ups, [[0, np.sin(tilt), np.cos(tilt)]] * 2)  # both: the photo's up, tilted with the camera

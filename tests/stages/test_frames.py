@@ -242,3 +242,22 @@ def test_an_hlg_phone_video_is_mapped_to_the_srgb_colours_it_was_filmed_in(tiny_
     assert max(errors) < 2.5 and as_sdr > 2 * max(errors), (errors, as_sdr)
     manifest = json.loads((folder / "manifest.json").read_text())
     assert manifest["figures"]["hdr"].startswith("HLG")
+
+
+def test_photos_held_the_other_way_are_turned_to_match_the_rest(tiny_example, tmp_path):
+    images = example_images(tiny_example)  # landscape, 160×120
+    turns = {3: cv2.ROTATE_90_COUNTERCLOCKWISE, 9: cv2.ROTATE_90_COUNTERCLOCKWISE,  # the phone held upright for
+             15: cv2.ROTATE_90_CLOCKWISE, 21: cv2.ROTATE_90_CLOCKWISE}  # these: portrait photos, either way round
+    photos = [cv2.rotate(image, turns[i]) if i in turns else image for i, image in enumerate(images)]
+    source = folder_from(tmp_path / "mixed", photos)
+    result = run_frames(source, tmp_path / "w")
+    assert result.exit_code == 0, result.output
+    folder = frames_folder(tmp_path / "w")
+    frames = json.loads((folder / "frames.json").read_text())["frames"]
+    assert len(frames) == len(images)
+    assert {frame["source_index"] for frame in frames if frame.get("turned")} == set(turns)
+    for frame in frames:  # all one size; a turned photo is what was filmed, rolled by a half turn at most
+        kept = cv2.imread(str(folder / frame["file"]))
+        filmed = images[frame["source_index"]]
+        rolled = turns.get(frame["source_index"]) == cv2.ROTATE_90_CLOCKWISE
+        assert np.array_equal(kept, cv2.rotate(filmed, cv2.ROTATE_180) if rolled else filmed)
