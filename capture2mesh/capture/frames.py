@@ -203,8 +203,7 @@ def folder_layout(folder: Path) -> FolderLayout:
             continue  # corrupt: left out later, with its reason
     portrait = {name for name, (width, height) in sizes.items() if height > width}
     landscape = {name for name, (width, height) in sizes.items() if width > height}
-    turn = frozenset(portrait if len(portrait) < len(landscape) else landscape if len(portrait) > len(landscape)
-                     else ())  # as many of each: left as they are, refused below when they differ
+    turn = frozenset(portrait if len(portrait) <= len(landscape) else landscape)  # as many of each: portrait turned
     sizes = {name: (size[::-1] if name in turn else size) for name, size in sizes.items()}
     if len(set(sizes.values())) <= 1:
         return FolderLayout(turn)
