@@ -67,7 +67,7 @@ class FramesStage(Stage):
             cv2.setNumThreads(params.threads)
         ctx.output_dir("masks")  # filled only by captures that ship masks
         kind = importers.source_kind(source)
-        colour = None
+        colour, lenses = None, ()
         if kind in ("transforms", "neus"):
             return self._import_posed(ctx, params, importers.read_posed(source))
         if source.is_dir():
@@ -87,6 +87,11 @@ class FramesStage(Stage):
             if layout.turned:
                 ctx.log.info("%d photos held the other way than the rest are turned a quarter to match: %s",
                              len(layout.turned), ", ".join(sorted(layout.turned)[:10]))
+            lenses = layout.focal_lengths
+            if len(lenses) > 1:
+                counts = ", ".join(f"{count} at {focal:g} mm" for focal, count in lenses)
+                ctx.warn(f"the photos were taken at {len(lenses)} focal lengths ({counts}): one camera "
+                         "is assumed, so those at the rarer ones may not be posed; take every photo at one zoom")
             crop_to = layout.crop_to
             if crop_to is not None:
                 ctx.warn(f"the images differ slightly in size: all are centre-cropped to {crop_to[0]}×{crop_to[1]}")
@@ -153,6 +158,7 @@ class FramesStage(Stage):
                           "max": float(sharp.max())},
             "cropped_to": list(crop_to) if crop_to else None,
             "turned": sum(c.turned for c in kept),
+            **({"focal_lengths_mm": {f"{focal:g}": count for focal, count in lenses}} if len(lenses) > 1 else {}),
             **({"hdr": f"{colour.transfer} ({colour.description}), mapped to sRGB"} if colour and colour.transfer
                else {}),
         }

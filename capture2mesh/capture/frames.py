@@ -185,6 +185,8 @@ class FolderLayout:
 
     turned: frozenset[str] = frozenset()
     crop_to: tuple[int, int] | None = None  # (width, height)
+    focal_lengths: tuple[tuple[float, int], ...] = ()
+    """The photos' EXIF focal lengths in mm with their counts, most common first (empty: none recorded)."""
 
 
 def folder_layout(folder: Path) -> FolderLayout:
@@ -193,20 +195,25 @@ def folder_layout(folder: Path) -> FolderLayout:
     most (portrait among landscape) is turned a quarter: a quarter turn about the image centre is a
     roll of the camera about its axis, so one camera model still holds for all and the pose takes
     the roll. An InputError when sizes differ by more than SIZE_TOLERANCE."""
-    sizes = {}
+    sizes, focal_lengths = {}, Counter()
     for path in list_images(folder):
         try:
             with _pillow().open(path) as image:
-                turned = image.getexif().get(0x0112, 1) in (5, 6, 7, 8)  # EXIF orientation: a quarter turn
+                exif = image.getexif()
+                turned = exif.get(0x0112, 1) in (5, 6, 7, 8)  # EXIF orientation: a quarter turn
                 sizes[path.name] = (image.height, image.width) if turned else (image.width, image.height)
+                focal = exif.get_ifd(0x8769).get(0x920A)  # the Exif IFD's FocalLength
         except (OSError, ValueError, SyntaxError):
             continue  # corrupt: left out later, with its reason
+        if focal:
+            focal_lengths[round(float(focal), 1)] += 1
+    lenses = tuple(focal_lengths.most_common())
     portrait = {name for name, (width, height) in sizes.items() if height > width}
     landscape = {name for name, (width, height) in sizes.items() if width > height}
     turn = frozenset(portrait if len(portrait) <= len(landscape) else landscape)  # as many of each: portrait turned
     sizes = {name: (size[::-1] if name in turn else size) for name, size in sizes.items()}
     if len(set(sizes.values())) <= 1:
-        return FolderLayout(turn)
+        return FolderLayout(turn, None, lenses)
     widths, heights = zip(*sizes.values())
     if max(widths) > min(widths) * (1 + SIZE_TOLERANCE) or max(heights) > min(heights) * (1 + SIZE_TOLERANCE):
         first = next(iter(sizes.items()))
@@ -216,7 +223,7 @@ def folder_layout(folder: Path) -> FolderLayout:
             f"{' (turned to the orientation of most)' if turn else ''}.",
             "Use images from one camera at one resolution (one shared camera is assumed).",
         )
-    return FolderLayout(turn, (min(widths), min(heights)))
+    return FolderLayout(turn, (min(widths), min(heights)), lenses)
 
 
 def iter_images(folder: Path, max_side: int, layout: FolderLayout = FolderLayout()) -> Iterator[Candidate]:

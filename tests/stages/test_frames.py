@@ -261,3 +261,19 @@ def test_photos_held_the_other_way_are_turned_to_match_the_rest(tiny_example, tm
         filmed = images[frame["source_index"]]
         rolled = turns.get(frame["source_index"]) == cv2.ROTATE_90_CLOCKWISE
         assert np.array_equal(kept, cv2.rotate(filmed, cv2.ROTATE_180) if rolled else filmed)
+
+
+def test_photos_taken_at_two_zooms_are_named_before_posing(tiny_example, tmp_path):
+    from PIL import Image
+
+    source = tmp_path / "zooms"
+    source.mkdir()
+    for i, image in enumerate(example_images(tiny_example)):
+        exif = Image.Exif()
+        exif.get_ifd(0x8769)[0x920A] = 6.9 if i % 4 == 0 else 4.2  # FocalLength, mm: the 2× lens for every fourth
+        Image.fromarray(image[:, :, ::-1]).save(source / f"IMG_{i:04d}.jpg", exif=exif, quality=95)
+    result = run_frames(source, tmp_path / "w")
+    assert result.exit_code == 0, result.output
+    manifest = json.loads((frames_folder(tmp_path / "w") / "manifest.json").read_text())
+    assert manifest["figures"]["focal_lengths_mm"] == {"4.2": 18, "6.9": 6}
+    assert "2 focal lengths (18 at 4.2 mm, 6 at 6.9 mm)" in " ".join(result.output.split())
