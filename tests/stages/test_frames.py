@@ -225,9 +225,17 @@ def test_a_real_phone_video_gives_its_frames(tmp_path):
 
 
 def test_an_hlg_phone_video_is_mapped_to_the_srgb_colours_it_was_filmed_in(tiny_example, tmp_path):
-    """An iPhone films HDR (HEVC, 10 bits, HLG): OpenCV alone reads it dark and dull."""
-    images = example_images(tiny_example)
-    video = hdr_video_from(tmp_path / "iphone.mov", images, "HLG", fps=5)
+    """An iPhone films HDR (HEVC, 10 bits, HLG), held upright: OpenCV alone reads it dark and dull."""
+    import subprocess
+
+    import imageio_ffmpeg
+
+    images = [cv2.rotate(image, cv2.ROTATE_90_COUNTERCLOCKWISE) for image in example_images(tiny_example)]
+    landscape = hdr_video_from(tmp_path / "landscape.mov", [cv2.rotate(image, cv2.ROTATE_90_CLOCKWISE)
+                                                           for image in images], "HLG", fps=5)
+    video = tmp_path / "iphone.mov"  # the pixels stored landscape, with the rotation flag a phone writes
+    subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-loglevel", "error", "-display_rotation", "90", "-i",
+                    str(landscape), "-c", "copy", str(video)], check=True)
     result = run_frames(video, tmp_path / "w", "frames.target_frames=8", "frames.min_frames=4")
     assert result.exit_code == 0, result.output
     folder = frames_folder(tmp_path / "w")
