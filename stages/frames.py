@@ -202,4 +202,8 @@ class FramesStage(Stage):
 
     def report(self, folder: Path, figures: dict[str, Any]) -> list[Section]:
         kept = f"{figures.get('kept')} frames kept of {figures.get('source_frames')}"
+        if figures.get("hdr"):
+            kept += f"; HDR video, {figures['hdr']}"
+        if figures.get("turned"):
+            kept += f"; {figures['turned']} photos held the other way turned a quarter to match"
         return [Section("Kept frames", f"<p>{kept}</p>" + image_file(folder / "contact_sheet.jpg", "kept frames"))]
