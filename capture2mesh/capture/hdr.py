@@ -71,8 +71,8 @@ def probe(path: Path) -> VideoColour:
 def iter_frames(path: Path, colour: VideoColour, upright: tuple[int, int], max_side: int) -> Iterator[np.ndarray]:
     """The video's frames as BGR uint8 in sRGB, upright (FFmpeg applies the rotation flag, as
     OpenCV does). `upright`: the frames' (height, width) after rotation, as OpenCV gives them;
-    FFmpeg shrinks them by a whole factor that keeps both sides above `max_side` (the frame
-    selection resizes them the rest of the way)."""
+    FFmpeg shrinks them by the largest whole factor that divides both sides and keeps the longer at
+    least `max_side` (the frame selection resizes them the rest of the way)."""
     height, width = upright
     factor = max(1, max(height, width) // max_side)
     while factor > 1 and (height % factor or width % factor):
