@@ -72,6 +72,12 @@ class FramesStage(Stage):
             return self._import_posed(ctx, params, importers.read_posed(source))
         if source.is_dir():
             paths = capture.list_images(source)
+            if not paths and (folders := capture.image_folders(source)):
+                names = ", ".join(folder.name for folder in folders[:5]) + (" …" if len(folders) > 5 else "")
+                raise InputError(f"The folder {source} holds no images itself; its photos are in {len(folders)} "
+                                 f"folder{'' if len(folders) == 1 else 's'} inside it: {names}.",
+                                 f"Run on one capture's folder (capture2mesh run {folders[0]}), or reconstruct "
+                                 f"each folder as its own capture with `capture2mesh batch {source}`.")
             if not paths:
                 others = capture.other_files(source)
                 found = f" it can read (it holds {others})" if others else ""

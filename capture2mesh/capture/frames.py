@@ -128,6 +128,11 @@ def list_images(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
 
 
+def image_folders(folder: Path) -> list[Path]:
+    """The folders directly inside `folder` that hold images (a camera's DCIM/100APPLE, …), by name."""
+    return [path for path in sorted(folder.iterdir()) if path.is_dir() and list_images(path)]
+
+
 def other_files(folder: Path) -> str:
     """The files of `folder` that are not images it reads, as "66 × .cr2, 1 × .txt" ('' if none)."""
     counts = Counter(path.suffix.lower() or path.name for path in folder.iterdir()

@@ -65,13 +65,14 @@ def test_blurred_and_repeated_frames_are_rejected(tiny_example, tmp_path):
 
 
 @pytest.mark.parametrize("case", ["empty", "text", "black", "one_second", "uniform", "two_images", "mixed_sizes",
-                                  "raw_only"])
+                                  "raw_only", "photos_in_folders"])
 def test_bad_input_is_a_clear_error_and_caches_nothing(tiny_example, tmp_path, case):
     images = example_images(tiny_example)
     expected = {"empty": "empty", "text": "Cannot read", "black": "underexposed",
                 "two_images": "holds 2 images; at least 20 are needed", "mixed_sizes": "mixed sizes",
                 "one_second": "only 1.0 s long", "uniform": "blurred or featureless",
-                "raw_only": "holds no images it can read (it holds 3 × .cr2)"}[case]
+                "raw_only": "holds no images it can read (it holds 3 × .cr2)",
+                "photos_in_folders": "its photos are in 2 folders inside it: 100APPLE, 101APPLE"}[case]
     if case == "empty":
         source = tmp_path / "empty.mp4"
         source.write_bytes(b"")
@@ -91,6 +92,10 @@ def test_bad_input_is_a_clear_error_and_caches_nothing(tiny_example, tmp_path, c
         source.mkdir()
         for i in range(3):
             (source / f"IMG_{i}.CR2").write_bytes(b"II*\x00CR" + bytes(64))
+    elif case == "photos_in_folders":  # a phone's DCIM folder, given instead of one capture's folder
+        source = tmp_path / "DCIM"
+        folder_from(source / "100APPLE", images[:3])
+        folder_from(source / "101APPLE", images[3:6])
     else:
         source = folder_from(tmp_path / "mixed", [images[0], cv2.resize(images[1], (80, 60)), images[2]])
     result = run_frames(source, tmp_path / "w", *(["frames.min_frames=2"] if case == "mixed_sizes" else []))
