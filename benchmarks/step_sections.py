@@ -20,12 +20,6 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-PARTS = {  # module → the functions timed in it (the training loop's calls, in the order a step makes them)
-    "rendering": ("sphere_interval", "_background", "_sample_pdf", "_far_from_surface", "_evaluate_some",
-                  "rendering_weights", "_sample_colors"),
-    "train": ("eikonal_loss",),
-}
-
 
 def step_sections(capture: Path, steps: int, skip: int) -> tuple[float, dict[str, float]]:
     """(mean step ms, {part: ms per step}) of one training run in this process."""
@@ -58,10 +52,10 @@ def step_sections(capture: Path, steps: int, skip: int) -> tuple[float, dict[str
 
         setattr(owner, name, wrapper)
 
-    modules = {"rendering": rendering, "train": training}
-    for module, names in PARTS.items():
-        for name in names:
-            timed(modules[module], name)
+    for name in ("sphere_interval", "_background", "_sample_pdf", "_far_from_surface", "_evaluate_some",
+                 "rendering_weights", "_sample_colors"):  # the renderer's parts, in the order a step calls them
+        timed(rendering, name)
+    timed(training, "eikonal_loss")
     timed(fields.SDFField, "sdf", "coarse SDF (no gradient)")
     timed(hi_neus.Refinement, "record", "Hi-NeuS buffer record")
     timed(hi_neus.Refinement, "loss", "Hi-NeuS L_geo")

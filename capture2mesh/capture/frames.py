@@ -100,7 +100,7 @@ def iter_video(path: Path, max_side: int, colour: hdr.VideoColour | None = None)
     index = 0
     try:
         ok, frame = capture.read()
-        if ok and colour is not None and colour.transfer and hdr.ffmpeg():
+        if ok and colour is not None and colour.transfer:  # an HDR transfer: hdr.probe found FFmpeg
             capture.release()
             frames: Iterator[np.ndarray] = hdr.iter_frames(path, colour, frame.shape[:2], max_side)
         else:
